@@ -1,0 +1,1 @@
+"""Bundled default checkpoints (package data)."""

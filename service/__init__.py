@@ -1,0 +1,1 @@
+"""graspfield REST service (FastAPI)."""

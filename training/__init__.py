@@ -1,0 +1,1 @@
+"""graspfield training package: dataset synthesis, trainer, evaluation."""

@@ -1,0 +1,1 @@
+"""Synthetic ObMan-like dataset: objects, grasps, samples, renders."""
