@@ -1,0 +1,417 @@
+"""Grasp stability by physics simulation (obman_train protocol).
+
+The hand is held fixed, gravity is applied to the object, and the metric is
+how far the object's centre of mass moves in a short, fixed time window
+(Hasson et al., CVPR 2019; reported by Grasping Field as "simulation
+displacement", cm). Protocol, as in obman_train's ``simulate.py``:
+
+- pybullet in DIRECT mode, one private physics client per call, always
+  disconnected (also on error);
+- hand: static (mass 0) concave triangle mesh
+  (``GEOM_FORCE_CONCAVE_TRIMESH``), lateral friction 3, restitution 0;
+- object: dynamic, mass 1 kg, collision shape from a V-HACD convex
+  decomposition (pybullet's built-in ``pybullet.vhacd``), lateral friction 3,
+  restitution 0.5; the body frame sits at the mean of the object vertices
+  (obman's "centre of mass");
+- time step 1/240 s, 150 solver iterations, 35 steps (0.146 s), gravity
+  9.8 m/s².
+
+An unsupported object therefore falls by about ½·g·t² ≈ 10.4 cm (the
+semi-implicit integrator gives g·dt²·n(n+1)/2 ≈ 10.7 cm), which is the
+scale against which the paper's numbers (GT 1.66 cm, GF 2.07 cm) are read.
+
+V-HACD takes about a second per object at the default resolution and the
+dataset reuses each object for many grasps, so decompositions are cached on
+disk, keyed by the SHA-256 of the (centred) mesh and the V-HACD parameters.
+The cache directory is, in order: the ``cache_dir`` argument,
+``$GF_CACHE_DIR/vhacd``, ``~/.cache/graspfield/vhacd``.
+
+pybullet is imported lazily: it is only needed here. V-HACD writes its
+progress to the process's stdout (fd 1); it is muted for the duration of the
+call, so output from other threads during that second is lost too.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = [
+    "SimulationResult",
+    "VhacdParams",
+    "convex_decomposition",
+    "convex_decomposition_path",
+    "default_cache_dir",
+    "simulation_displacement_cm",
+]
+
+GRAVITY_M_S2 = (0.0, 0.0, -9.8)
+
+
+@dataclass(frozen=True)
+class VhacdParams:
+    """Parameters of pybullet's V-HACD (names as in ``pybullet.vhacd``).
+
+    The defaults are pybullet's own. ``resolution`` (maximum number of voxels)
+    dominates the run time: 1e5 decomposes a 2,000-face mug into about a dozen
+    hulls in about a second and keeps the cavity empty; 1e6 (obman's setting
+    for the external ``testVHACD``) takes about ten times longer for two more
+    hulls.
+    """
+
+    resolution: int = 100_000
+    concavity: float = 0.001
+    depth: int = 20
+    alpha: float = 0.05
+    beta: float = 0.05
+    gamma: float = 0.0005
+    max_vertices_per_hull: int = 64
+    min_volume_per_hull: float = 0.0001
+
+    def as_kwargs(self) -> dict[str, float | int]:
+        """Keyword arguments for ``pybullet.vhacd``."""
+        return {
+            "resolution": int(self.resolution),
+            "concavity": float(self.concavity),
+            "depth": int(self.depth),
+            "alpha": float(self.alpha),
+            "beta": float(self.beta),
+            "gamma": float(self.gamma),
+            "maxNumVerticesPerCH": int(self.max_vertices_per_hull),
+            "minVolumePerCH": float(self.min_volume_per_hull),
+        }
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Outcome of one stability simulation.
+
+    Attributes
+    ----------
+    displacement_cm : float
+        Distance travelled by the object's centre of mass, centimetres.
+    start_position_m, end_position_m : (3,) float
+        Centre of mass before and after the simulation, metres, caller's frame.
+    n_convex_parts : int
+        Number of convex hulls in the object's collision shape.
+    simulation_time_s : float
+        Wall time of the simulation itself (client setup, shape creation and
+        stepping), excluding the V-HACD decomposition.
+    decomposition_time_s : float
+        Wall time spent obtaining the decomposition (≈ 0 on a cache hit).
+    decomposition_cached : bool
+        Whether the decomposition came from the on-disk cache.
+    trajectory_m : (steps + 1, 3) float
+        Centre of mass after each step (row 0: start), metres.
+    """
+
+    displacement_cm: float
+    start_position_m: np.ndarray
+    end_position_m: np.ndarray
+    n_convex_parts: int
+    simulation_time_s: float
+    decomposition_time_s: float
+    decomposition_cached: bool
+    trajectory_m: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
+
+
+def default_cache_dir() -> Path:
+    """Directory for cached V-HACD decompositions.
+
+    Returns
+    -------
+    Path
+        ``$GF_CACHE_DIR/vhacd`` if the environment variable is set, otherwise
+        ``~/.cache/graspfield/vhacd``.
+    """
+    root = os.environ.get("GF_CACHE_DIR")
+    base = Path(root).expanduser() if root else Path.home() / ".cache" / "graspfield"
+    return base / "vhacd"
+
+
+def _as_mesh(vertices: ArrayLike, faces: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"expected (n,3) vertices and (m,3) faces, got {v.shape}, {f.shape}")
+    if len(f) == 0 or f.min() < 0 or f.max() >= len(v):
+        raise ValueError("faces must be non-empty and index into vertices")
+    return v, f
+
+
+def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _read_obj_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Split a multi-object OBJ (``o`` groups, global 1-based indices) into parts."""
+    vertices: list[list[float]] = []
+    parts_faces: list[list[list[int]]] = []
+    for line in path.read_text().splitlines():
+        if line.startswith("o ") or (line.startswith("f ") and not parts_faces):
+            parts_faces.append([])
+        if line.startswith("v "):
+            vertices.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            parts_faces[-1].append([int(tok.split("/")[0]) - 1 for tok in line.split()[1:4]])
+    all_v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    parts = []
+    for faces in parts_faces:
+        if not faces:
+            continue
+        f = np.asarray(faces, dtype=np.int64)
+        used, local = np.unique(f, return_inverse=True)
+        parts.append((all_v[used], local.reshape(-1, 3)))
+    return parts
+
+
+@contextlib.contextmanager
+def _silence_stdout() -> Iterator[None]:
+    """Silence C-level writes to fd 1 (V-HACD logs its progress to stdout)."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no real fd 1 (e.g. some embedded interpreters)
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _mesh_key(centred_vertices: np.ndarray, faces: np.ndarray, params: VhacdParams) -> str:
+    digest = hashlib.sha256()
+    # Rounded to 0.1 µm so float noise from centring does not defeat the cache.
+    digest.update(np.round(centred_vertices, 7).astype("<f8").tobytes())
+    digest.update(faces.astype("<i8").tobytes())
+    digest.update(repr(sorted(params.as_kwargs().items())).encode())
+    return digest.hexdigest()
+
+
+def convex_decomposition_path(
+    object_vertices: ArrayLike,
+    object_faces: ArrayLike,
+    cache_dir: str | os.PathLike[str] | None = None,
+    params: VhacdParams | None = None,
+) -> tuple[Path, np.ndarray, bool]:
+    """V-HACD decomposition of an object as a cached multi-object OBJ file.
+
+    The decomposition is computed for the object *centred at its vertex mean*
+    (so translated copies of one object share one cache entry).
+
+    Parameters
+    ----------
+    object_vertices : (n, 3) float, metres
+    object_faces : (m, 3) int
+    cache_dir : path, optional
+        Cache directory; see :func:`default_cache_dir`.
+    params : VhacdParams, optional
+
+    Returns
+    -------
+    path : Path
+        OBJ file, one ``o`` group per convex hull, in the centred frame.
+    centre_m : (3,) float
+        Vertex mean that was subtracted, metres.
+    cached : bool
+        True if the file already existed.
+    """
+    import pybullet
+
+    v, f = _as_mesh(object_vertices, object_faces)
+    params = params or VhacdParams()
+    centre = v.mean(axis=0)
+    centred = v - centre
+    directory = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    out_path = directory / f"{_mesh_key(centred, f, params)}.obj"
+    if out_path.is_file() and out_path.stat().st_size > 0:
+        return out_path, centre, True
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        tmp_dir = Path(tmp)
+        in_obj = tmp_dir / "input.obj"
+        tmp_out = tmp_dir / "output.obj"
+        _write_obj(in_obj, centred, f)
+        with _silence_stdout():
+            pybullet.vhacd(
+                str(in_obj), str(tmp_out), str(tmp_dir / "vhacd.log"), **params.as_kwargs()
+            )
+        if not tmp_out.is_file() or not _read_obj_parts(tmp_out):
+            raise RuntimeError("V-HACD produced no convex hulls (is the object mesh degenerate?)")
+        # Atomic publish: concurrent dataset workers may decompose the same object.
+        os.replace(tmp_out, out_path)
+    return out_path, centre, False
+
+
+def convex_decomposition(
+    object_vertices: ArrayLike,
+    object_faces: ArrayLike,
+    cache_dir: str | os.PathLike[str] | None = None,
+    params: VhacdParams | None = None,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Convex parts of an object (V-HACD, cached), in the caller's frame.
+
+    Parameters
+    ----------
+    object_vertices : (n, 3) float, metres
+    object_faces : (m, 3) int
+    cache_dir : path, optional
+        Cache directory; see :func:`default_cache_dir`.
+    params : VhacdParams, optional
+
+    Returns
+    -------
+    list of (vertices (k, 3) float metres, faces (j, 3) int)
+        One entry per convex hull.
+    """
+    path, centre, _ = convex_decomposition_path(object_vertices, object_faces, cache_dir, params)
+    return [(pv + centre, pf) for pv, pf in _read_obj_parts(path)]
+
+
+def simulation_displacement_cm(
+    hand_vertices: ArrayLike,
+    hand_faces: ArrayLike,
+    object_vertices: ArrayLike,
+    object_faces: ArrayLike,
+    gravity: Sequence[float] = GRAVITY_M_S2,
+    steps: int = 35,
+    time_step_s: float = 1.0 / 240.0,
+    solver_iterations: int = 150,
+    object_mass_kg: float = 1.0,
+    hand_friction: float = 3.0,
+    object_friction: float = 3.0,
+    hand_restitution: float = 0.0,
+    object_restitution: float = 0.5,
+    cache_dir: str | os.PathLike[str] | None = None,
+    vhacd_params: VhacdParams | None = None,
+) -> SimulationResult:
+    """Displacement of the object under gravity while the hand is held fixed.
+
+    Parameters
+    ----------
+    hand_vertices : (V, 3) float, metres
+    hand_faces : (F, 3) int
+        The hand surface; used as a static concave triangle mesh, so it may
+        be open (MANO's wrist) and needs no particular orientation.
+    object_vertices : (n, 3) float, metres
+    object_faces : (m, 3) int
+        Closed object surface (decomposed with V-HACD).
+    gravity : (3,) float, m/s²
+        In the frame of the meshes; default ``(0, 0, -9.8)``. obman's camera
+        frame uses ``(0, 9.8, 0)``.
+    steps : int
+        Number of simulation steps (35 in obman).
+    time_step_s : float
+        Fixed time step, seconds (1/240).
+    solver_iterations : int
+        Constraint solver iterations per step (150).
+    object_mass_kg, hand_friction, object_friction, hand_restitution, object_restitution
+        Physical parameters; defaults follow obman.
+    cache_dir : path, optional
+        V-HACD cache directory; see :func:`default_cache_dir`.
+    vhacd_params : VhacdParams, optional
+
+    Returns
+    -------
+    SimulationResult
+        ``displacement_cm`` plus positions, timings and the trajectory
+        ``(steps + 1, 3)`` of the centre of mass in metres.
+    """
+    import pybullet
+
+    hand_v, hand_f = _as_mesh(hand_vertices, hand_faces)
+    t0 = time.perf_counter()
+    obj_path, centre, cached = convex_decomposition_path(
+        object_vertices, object_faces, cache_dir, vhacd_params
+    )
+    t1 = time.perf_counter()
+    n_parts = len(_read_obj_parts(obj_path))
+
+    client = pybullet.connect(pybullet.DIRECT)
+    if client < 0:
+        raise RuntimeError("could not start a pybullet DIRECT client")
+    try:
+        pybullet.resetSimulation(physicsClientId=client)
+        pybullet.setPhysicsEngineParameter(
+            enableFileCaching=0,
+            numSolverIterations=int(solver_iterations),
+            fixedTimeStep=float(time_step_s),
+            physicsClientId=client,
+        )
+        pybullet.setGravity(*[float(g) for g in gravity], physicsClientId=client)
+
+        hand_shape = pybullet.createCollisionShape(
+            pybullet.GEOM_MESH,
+            vertices=hand_v.tolist(),
+            indices=hand_f.ravel().tolist(),
+            flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH,
+            physicsClientId=client,
+        )
+        hand_body = pybullet.createMultiBody(
+            baseMass=0, baseCollisionShapeIndex=hand_shape, physicsClientId=client
+        )
+        pybullet.changeDynamics(
+            hand_body,
+            -1,
+            lateralFriction=float(hand_friction),
+            restitution=float(hand_restitution),
+            physicsClientId=client,
+        )
+
+        obj_shape = pybullet.createCollisionShape(
+            pybullet.GEOM_MESH, fileName=str(obj_path), physicsClientId=client
+        )
+        if obj_shape < 0:
+            raise RuntimeError(f"pybullet could not load the decomposition {obj_path}")
+        obj_body = pybullet.createMultiBody(
+            baseMass=float(object_mass_kg),
+            baseCollisionShapeIndex=obj_shape,
+            basePosition=centre.tolist(),
+            physicsClientId=client,
+        )
+        pybullet.changeDynamics(
+            obj_body,
+            -1,
+            lateralFriction=float(object_friction),
+            restitution=float(object_restitution),
+            physicsClientId=client,
+        )
+
+        trajectory = np.empty((int(steps) + 1, 3))
+        trajectory[0] = pybullet.getBasePositionAndOrientation(obj_body, physicsClientId=client)[0]
+        for i in range(int(steps)):
+            pybullet.stepSimulation(physicsClientId=client)
+            trajectory[i + 1] = pybullet.getBasePositionAndOrientation(
+                obj_body, physicsClientId=client
+            )[0]
+    finally:
+        pybullet.disconnect(physicsClientId=client)
+    t2 = time.perf_counter()
+
+    start, end = trajectory[0], trajectory[-1]
+    return SimulationResult(
+        displacement_cm=float(np.linalg.norm(end - start) * 100.0),
+        start_position_m=start,
+        end_position_m=end,
+        n_convex_parts=n_parts,
+        simulation_time_s=t2 - t1,
+        decomposition_time_s=t1 - t0,
+        decomposition_cached=cached,
+        trajectory_m=trajectory,
+    )

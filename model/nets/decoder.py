@@ -1,0 +1,191 @@
+"""DeepSDF-style grasping-field decoders.
+
+A decoder maps a query point in the GF frame and a latent code to the signed distances
+to the hand and to the object surfaces (GF units, i.e. metres × ``GF_SCALE``; negative
+inside) and to 6 hand-part logits (0 palm, 1 thumb, 2 index, 3 middle, 4 ring, 5 little).
+
+Architecture (paper appendix, official ``CombinedDecoder``): ``num_layers`` (8) hidden FC
+layers of ``width`` (512), each followed by ReLU and dropout (0.2) and weight-normalised;
+the input ``[latent, xyz]`` is concatenated again to the input of layer ``skip_layer`` (4).
+Layer ``skip_layer - 1`` outputs ``skip_width - (latent_dim + 3)`` units so that the
+re-injected input is ``skip_width`` wide (paper: 1024 − 515 = 509; ``skip_width`` defaults
+to ``2 * width`` as in the official spec, which also gives the appendix's 253 for a 256-d
+image latent with width 256). Two linear heads read the last hidden features: the SDF head
+(followed by ``sdf_scale * tanh``) and the part head (logits).
+
+``sdf_scale`` (GF units, default 0.1 = 3.3 cm metric) sets the tanh range; it must exceed
+the loss clamp δ (1 cm metric = 0.03 GF units) so that the clamped range is reachable
+while the output stays nearly linear inside it (tanh(0.3) ≈ 0.29).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import nn
+from torch.nn.utils.parametrizations import weight_norm as _weight_norm
+
+NUM_PARTS = 6
+
+
+class SDFDecoder(nn.Module):
+    """One decoder branch: ``num_sdf`` tanh SDF outputs and an optional part head.
+
+    Parameters
+    ----------
+    latent_dim : int
+        Latent code width (512 for the grasp VAE: ``[z_hand, z_object]``).
+    width : int
+        Hidden width (512 in the paper).
+    num_layers : int
+        Hidden FC layers (8).
+    skip_layer : int
+        Index of the layer whose input gets ``[latent, xyz]`` concatenated again (4);
+        0 or ≥ ``num_layers`` disables re-injection.
+    skip_width : int, optional
+        Input width of ``skip_layer`` (default ``2 * width``).
+    dropout : float
+        Dropout probability after every hidden layer (0.2).
+    use_weight_norm : bool
+        Weight-normalise the hidden layers.
+    num_sdf : int
+        Number of SDF outputs (2: hand, object; 1 for a two-branch half).
+    num_parts : int
+        Part classes (6); 0 disables the part head.
+    sdf_scale : float
+        Output range of the SDFs in GF units: ``sdf = sdf_scale * tanh(raw)``.
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        width: int = 512,
+        num_layers: int = 8,
+        skip_layer: int = 4,
+        skip_width: int | None = None,
+        dropout: float = 0.2,
+        use_weight_norm: bool = True,
+        num_sdf: int = 2,
+        num_parts: int = NUM_PARTS,
+        sdf_scale: float = 0.1,
+    ):
+        super().__init__()
+        in_dim = latent_dim + 3
+        skip_width = 2 * width if skip_width is None else skip_width
+        self.skip_layer = skip_layer if 0 < skip_layer < num_layers else -1
+        if self.skip_layer > 0 and skip_width - in_dim <= 0:
+            raise ValueError(f"skip_width {skip_width} must exceed latent_dim + 3 = {in_dim}")
+        self.sdf_scale = float(sdf_scale)
+        self.dropout = nn.Dropout(dropout)
+        self.actvn = nn.ReLU()
+        layers = []
+        for i in range(num_layers):
+            fan_in = in_dim if i == 0 else (skip_width if i == self.skip_layer else width)
+            fan_out = skip_width - in_dim if i + 1 == self.skip_layer else width
+            lin = nn.Linear(fan_in, fan_out)
+            layers.append(_weight_norm(lin) if use_weight_norm else lin)
+        self.layers = nn.ModuleList(layers)
+        self.sdf_head = nn.Linear(width, num_sdf)
+        self.part_head = nn.Linear(width, num_parts) if num_parts > 0 else None
+
+    def forward(
+        self, query_points: torch.Tensor, latent: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Evaluate the branch.
+
+        Parameters
+        ----------
+        query_points : (B, Q, 3) float, GF frame
+        latent : (B, latent_dim) float
+
+        Returns
+        -------
+        sdf : (B, Q, num_sdf) float, GF units, in ``(-sdf_scale, sdf_scale)``
+        part_logits : (B, Q, num_parts) float or None
+        """
+        b, q, _ = query_points.shape
+        inp = torch.cat([latent[:, None, :].expand(-1, q, -1), query_points], dim=2)
+        inp = inp.reshape(b * q, -1)
+        x = inp
+        for i, layer in enumerate(self.layers):
+            if i == self.skip_layer:
+                x = torch.cat([x, inp], dim=1)
+            x = self.dropout(self.actvn(layer(x)))
+        sdf = self.sdf_scale * torch.tanh(self.sdf_head(x))
+        parts = None if self.part_head is None else self.part_head(x).reshape(b, q, -1)
+        return sdf.reshape(b, q, -1), parts
+
+
+class GraspFieldDecoder(nn.Module):
+    """One-branch decoder: a single :class:`SDFDecoder` for both SDFs and the parts.
+
+    Parameters
+    ----------
+    latent_dim : int
+    **kwargs
+        Forwarded to :class:`SDFDecoder` (width, num_layers, skip_layer, ...).
+    """
+
+    def __init__(self, latent_dim: int, **kwargs: Any):
+        super().__init__()
+        self.branch = SDFDecoder(latent_dim, num_sdf=2, **kwargs)
+
+    def forward(
+        self, query_points: torch.Tensor, latent: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """``hand_sdf``, ``object_sdf`` (B, Q) GF units and ``part_logits`` (B, Q, 6)."""
+        sdf, parts = self.branch(query_points, latent)
+        out = {"hand_sdf": sdf[..., 0], "object_sdf": sdf[..., 1]}
+        if parts is not None:
+            out["part_logits"] = parts
+        return out
+
+
+class TwoBranchDecoder(nn.Module):
+    """Two-branch ("2De") decoder: one :class:`SDFDecoder` per SDF.
+
+    The hand branch also carries the part head. Both read the same latent. Same output
+    dictionary as :class:`GraspFieldDecoder`.
+    """
+
+    def __init__(self, latent_dim: int, num_parts: int = NUM_PARTS, **kwargs: Any):
+        super().__init__()
+        self.hand = SDFDecoder(latent_dim, num_sdf=1, num_parts=num_parts, **kwargs)
+        self.object = SDFDecoder(latent_dim, num_sdf=1, num_parts=0, **kwargs)
+
+    def forward(
+        self, query_points: torch.Tensor, latent: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """``hand_sdf``, ``object_sdf`` (B, Q) GF units and ``part_logits`` (B, Q, 6)."""
+        hand_sdf, parts = self.hand(query_points, latent)
+        object_sdf, _ = self.object(query_points, latent)
+        out = {"hand_sdf": hand_sdf[..., 0], "object_sdf": object_sdf[..., 0]}
+        if parts is not None:
+            out["part_logits"] = parts
+        return out
+
+
+def build_decoder(latent_dim: int, cfg: Mapping[str, Any]) -> nn.Module:
+    """Build a decoder from a ``model.decoder`` config section.
+
+    Keys: ``branches`` (1 or 2), ``width``, ``num_layers``, ``skip_layer``, ``skip_width``,
+    ``dropout``, ``weight_norm``, ``num_parts``, ``sdf_scale``.
+    """
+    kwargs: dict[str, Any] = {
+        "width": int(cfg.get("width", 512)),
+        "num_layers": int(cfg.get("num_layers", 8)),
+        "skip_layer": int(cfg.get("skip_layer", 4)),
+        "skip_width": cfg.get("skip_width"),
+        "dropout": float(cfg.get("dropout", 0.2)),
+        "use_weight_norm": bool(cfg.get("weight_norm", True)),
+        "num_parts": int(cfg.get("num_parts", NUM_PARTS)),
+        "sdf_scale": float(cfg.get("sdf_scale", 0.1)),
+    }
+    branches = int(cfg.get("branches", 1))
+    if branches == 1:
+        return GraspFieldDecoder(latent_dim, **kwargs)
+    if branches == 2:
+        return TwoBranchDecoder(latent_dim, **kwargs)
+    raise ValueError(f"decoder.branches must be 1 or 2, got {branches}")

@@ -1,0 +1,149 @@
+"""Point-cloud encoders: Occupancy Networks' ResNet-PointNet and the conditioned hand encoder.
+
+Both take points in the GF frame (metres × ``GF_SCALE``), shape ``(B, N, 3)``, and are
+permutation invariant (max pooling). Layout follows the paper appendix (Fig. "encoder
+architecture") and Mescheder et al. 2019: ``fc_pos`` maps each point to ``2 * hidden``
+features, five ``ResnetBlockFC`` blocks each followed by a max-pool whose result is
+concatenated back to every point feature, a final max-pool and ``fc_c``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class ResnetBlockFC(nn.Module):
+    """Fully connected residual block (pre-activation), as in Occupancy Networks.
+
+    Parameters
+    ----------
+    size_in : int
+        Input feature width.
+    size_out : int, optional
+        Output width (default ``size_in``).
+    size_h : int, optional
+        Hidden width (default ``min(size_in, size_out)``).
+    """
+
+    def __init__(self, size_in: int, size_out: int | None = None, size_h: int | None = None):
+        super().__init__()
+        size_out = size_in if size_out is None else size_out
+        size_h = min(size_in, size_out) if size_h is None else size_h
+        self.fc_0 = nn.Linear(size_in, size_h)
+        self.fc_1 = nn.Linear(size_h, size_out)
+        self.actvn = nn.ReLU()
+        self.shortcut = None if size_in == size_out else nn.Linear(size_in, size_out, bias=False)
+        # Zero-init of the residual branch: each block starts as (a projection of) identity.
+        nn.init.zeros_(self.fc_1.weight)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Apply the block to ``x`` of shape ``(..., size_in)``; returns ``(..., size_out)``."""
+        net = self.fc_0(self.actvn(x))
+        dx = self.fc_1(self.actvn(net))
+        x_s = x if self.shortcut is None else self.shortcut(x)
+        return x_s + dx
+
+
+class ResnetPointnet(nn.Module):
+    """ResNet-PointNet encoder, optionally conditioned on a code.
+
+    Parameters
+    ----------
+    c_dim : int
+        Output code width (the object code is 256 in the paper).
+    hidden_dim : int
+        Block width; point features are ``2 * hidden_dim`` wide (512 in the paper).
+    cond_dim : int
+        Width of a conditioning code concatenated to every point feature after the first
+        layer (0: unconditioned). ``fc_pos`` then outputs ``2 * hidden_dim - cond_dim`` so
+        the blocks see the same width either way (paper: 256 point + 256 object code).
+    num_blocks : int
+        Number of residual blocks (5 in the paper).
+    dim : int
+        Point dimension (3).
+    """
+
+    def __init__(
+        self,
+        c_dim: int = 256,
+        hidden_dim: int = 256,
+        cond_dim: int = 0,
+        num_blocks: int = 5,
+        dim: int = 3,
+    ):
+        super().__init__()
+        if cond_dim >= 2 * hidden_dim:
+            raise ValueError(f"cond_dim {cond_dim} must be < 2 * hidden_dim = {2 * hidden_dim}")
+        self.c_dim = c_dim
+        self.cond_dim = cond_dim
+        self.fc_pos = nn.Linear(dim, 2 * hidden_dim - cond_dim)
+        self.blocks = nn.ModuleList(
+            [ResnetBlockFC(2 * hidden_dim, hidden_dim) for _ in range(num_blocks)]
+        )
+        self.fc_c = nn.Linear(hidden_dim, c_dim)
+        self.actvn = nn.ReLU()
+
+    def forward(self, points: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
+        """Encode a point cloud.
+
+        Parameters
+        ----------
+        points : (B, N, 3) float, GF frame
+        cond : (B, cond_dim) float, optional
+            Conditioning code (required iff ``cond_dim > 0``).
+
+        Returns
+        -------
+        (B, c_dim) float
+        """
+        net = self.fc_pos(points)
+        if self.cond_dim:
+            if cond is None:
+                raise ValueError("this encoder is conditioned: pass cond of shape (B, cond_dim)")
+            net = torch.cat([net, cond[:, None, :].expand(-1, net.shape[1], -1)], dim=2)
+        for i, block in enumerate(self.blocks):
+            net = block(net)
+            if i < len(self.blocks) - 1:
+                pooled = net.max(dim=1, keepdim=True).values.expand_as(net)
+                net = torch.cat([net, pooled], dim=2)
+        net = net.max(dim=1).values
+        return self.fc_c(self.actvn(net))
+
+
+class HandEncoder(nn.Module):
+    """Hand point-cloud encoder conditioned on the object code; a diagonal Gaussian posterior.
+
+    Parameters
+    ----------
+    latent_dim : int
+        Width of the hand latent ``z_hand`` (256 in the paper).
+    object_dim : int
+        Width of the object code it is conditioned on.
+    hidden_dim, num_blocks : int
+        As in :class:`ResnetPointnet`.
+    """
+
+    def __init__(self, latent_dim: int, object_dim: int, hidden_dim: int, num_blocks: int = 5):
+        super().__init__()
+        self.latent_dim = latent_dim
+        self.net = ResnetPointnet(
+            c_dim=2 * latent_dim, hidden_dim=hidden_dim, cond_dim=object_dim, num_blocks=num_blocks
+        )
+
+    def forward(
+        self, hand_points: torch.Tensor, object_code: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior parameters.
+
+        Parameters
+        ----------
+        hand_points : (B, N, 3) float, GF frame
+        object_code : (B, object_dim) float
+
+        Returns
+        -------
+        mu, log_std : (B, latent_dim) float each
+        """
+        out = self.net(hand_points, object_code)
+        return out[:, : self.latent_dim], out[:, self.latent_dim :]

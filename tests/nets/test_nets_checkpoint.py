@@ -1,0 +1,83 @@
+"""Checkpoint round trip and refusals (format version, hand model hash)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from model.checkpoint import (
+    FORMAT_VERSION,
+    METADATA_KEY,
+    CheckpointError,
+    load_checkpoint,
+    read_metadata,
+    save_checkpoint,
+)
+from model.config import GF_SCALE, load_config
+from model.nets import build_model
+
+HAND_SHA = "a" * 64
+
+
+@pytest.fixture()
+def saved(tmp_path: Path) -> tuple[Path, torch.nn.Module]:
+    cfg = load_config("gf-grasp-cpu")
+    torch.manual_seed(0)
+    net = build_model(cfg).eval()
+    path = save_checkpoint(tmp_path / "gf.safetensors", net, {
+        "config": cfg, "hand_model": {"name": "open-hand", "sha256": HAND_SHA},
+        "dataset_sha256": "b" * 64, "training_steps": 42, "evaluation": {"contact_ratio": 0.9}})
+    return path, net
+
+
+def test_round_trip_same_outputs_and_metadata(saved: tuple[Path, torch.nn.Module]) -> None:
+    path, net = saved
+    loaded = load_checkpoint(path, expected_hand_sha256=HAND_SHA)
+    obj, hand, q = torch.randn(1, 64, 3), torch.randn(1, 64, 3), torch.randn(1, 32, 3)
+    with torch.no_grad():
+        a = net(obj, hand, q, sample_posterior=False)
+        b = loaded.model(obj, hand, q, sample_posterior=False)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    meta = loaded.metadata
+    assert meta["format_version"] == FORMAT_VERSION == 1
+    assert meta["gf_scale"] == GF_SCALE
+    assert meta["training_steps"] == 42 and meta["evaluation"] == {"contact_ratio": 0.9}
+    assert meta["hand_model"]["sha256"] == HAND_SHA and meta["dataset_sha256"] == "b" * 64
+    assert meta["code_version"].startswith("0.")
+    assert not loaded.model.training
+
+
+def test_refuses_other_hand_model(saved: tuple[Path, torch.nn.Module]) -> None:
+    path, _ = saved
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(path, expected_hand_sha256="c" * 64)
+    assert HAND_SHA in str(err.value) and "c" * 64 in str(err.value)
+
+
+def test_refuses_other_format_version(saved: tuple[Path, torch.nn.Module], tmp_path: Path) -> None:
+    path, _ = saved
+    meta = read_metadata(path)
+    meta["format_version"] = 2
+    bad = tmp_path / "v2.safetensors"
+    save_file(load_file(str(path)), str(bad), metadata={METADATA_KEY: json.dumps(meta)})
+    with pytest.raises(CheckpointError, match="format_version 2.*reads 1"):
+        load_checkpoint(bad)
+
+
+def test_refuses_foreign_and_mismatched_files(saved: tuple[Path, torch.nn.Module],
+                                              tmp_path: Path) -> None:
+    path, _ = saved
+    foreign = tmp_path / "foreign.safetensors"
+    save_file({"w": torch.zeros(2)}, str(foreign))
+    with pytest.raises(CheckpointError, match="not a graspfield checkpoint"):
+        load_checkpoint(foreign)
+    meta = read_metadata(path)
+    meta["config"]["model"]["decoder"]["width"] = 64
+    wrong = tmp_path / "wrong.safetensors"
+    save_file(load_file(str(path)), str(wrong), metadata={METADATA_KEY: json.dumps(meta)})
+    with pytest.raises(CheckpointError, match="do not match"):
+        load_checkpoint(wrong)

@@ -1,0 +1,118 @@
+"""Trainer: overfitting one grasp, bit-exact resume, the baseline, the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from model.checkpoint import load_checkpoint
+from model.config import GF_SCALE, load_config
+from training.train import Trainer
+
+torch.set_num_threads(1)
+
+
+def _state(trainer: Trainer) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in trainer.net.state_dict().items()}
+
+
+def test_decoder_overfits_one_grasp(tmp_path: Path) -> None:
+    """The GF decoder fits one grasp's field to < 1 mm clamped L1 (metric, masked)."""
+    from fake_data import write_fake_dataset
+
+    from model.nets.gf_vae import GraspingFieldVAE
+    from training.dataset import GraspShardDataset
+    from training.losses import reconstruction_loss
+
+    data = write_fake_dataset(tmp_path / "one", num_train=1, num_val=1, queries=2048, seed=4)
+    ds = GraspShardDataset(data, "train", queries_per_grasp=2048, object_points=128,
+                           hand_points=128)
+    item = {k: v[None] for k, v in ds[0].items()}
+    torch.manual_seed(0)
+    net = GraspingFieldVAE(16, 16, {"hidden_dim": 16, "num_blocks": 2},
+                           {"width": 128, "dropout": 0.0, "skip_width": 256})
+    with torch.no_grad():  # a fixed latent: the posterior mean of this grasp
+        mu, _ = net.encode(item["object_points"], item["hand_points"])
+        latent = torch.cat([mu, net.encode_object(item["object_points"])], dim=1)
+    opt = torch.optim.Adam(net.decoder.parameters(), lr=3e-3)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=300, gamma=0.3)
+
+    def rec() -> dict[str, torch.Tensor]:
+        out = net.decode(item["query_points"], latent)
+        return reconstruction_loss(out["hand_sdf"], out["object_sdf"], item["hand_sdf"],
+                                   item["object_sdf"], 0.01 * GF_SCALE, mask=True)
+
+    with torch.no_grad():
+        first = {k: float(v) / GF_SCALE * 1000 for k, v in rec().items()}
+    for _ in range(800):
+        terms = rec()
+        opt.zero_grad()
+        (terms["hand"] + terms["object"]).backward()
+        opt.step()
+        sched.step()
+    with torch.no_grad():
+        final = {k: float(v) / GF_SCALE * 1000 for k, v in rec().items()}  # mm
+    assert first["hand"] > 4.0 and first["object"] > 4.0
+    assert final["hand"] < 1.0 and final["object"] < 1.0, final
+
+
+def test_resume_is_bit_exact(fake_dataset: Path, tiny_preset: Path, tmp_path: Path) -> None:
+    cfg = load_config(tiny_preset)
+    full = Trainer(cfg, fake_dataset, tmp_path / "full", progress=False)
+    full.fit()
+    first = Trainer(cfg, fake_dataset, tmp_path / "split", progress=False)
+    first.fit(stop_at=5)  # interrupted mid-epoch (2 steps per epoch), KL ramping
+    second = Trainer(cfg, fake_dataset, tmp_path / "split", progress=False)
+    second.fit(resume=True)
+    assert second.step == full.step == 8
+    a, b = _state(full), _state(second)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    sa, sb = full.optimizer.state_dict()["state"], second.optimizer.state_dict()["state"]
+    assert all(torch.equal(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"]) for i in sa)
+    steps = [json.loads(x)["step"] for x in (tmp_path / "split" / "metrics.jsonl").open()]
+    assert steps == sorted(steps)  # the log was truncated at the resume point
+    best = load_checkpoint(tmp_path / "full" / "best.safetensors")
+    assert best.metadata["hand_model"]["name"] == "fake-capsule"
+    assert best.metadata["evaluation"]["val_loss"] > 0
+
+
+def test_baseline_trains_with_a_hand_layer(tmp_path: Path) -> None:
+    from fake_data import FakeHandLayer, write_fake_dataset
+
+    fake_dataset = write_fake_dataset(tmp_path / "one", num_train=1, num_val=1, queries=64)
+
+    cfg = load_config("baseline-cpu")
+    cfg["model"].update(object_dim=16, hand_latent_dim=16, encoder={"hidden_dim": 16,
+                                                                    "num_blocks": 2})
+    cfg["model"]["regressor"]["widths"] = [32]
+    cfg["data"].update(object_points=64, hand_points=64, rotate=False)
+    cfg["train"].update(batch_size=1, lr=1e-2, log_every=1, val_every=10**6, ckpt_every=10**6)
+    trainer = Trainer(cfg, fake_dataset, tmp_path / "bl", steps=60, progress=False,
+                      hand_layer=FakeHandLayer())
+    trainer.fit()
+    recs = [json.loads(x) for x in (tmp_path / "bl" / "metrics.jsonl").open() if '"loss"' in x]
+    early = sum(r["vertices_m"] for r in recs[:5]) / 5
+    late = sum(r["vertices_m"] for r in recs[-5:]) / 5
+    assert late < 0.6 * early, (early, late)
+    loaded = load_checkpoint(tmp_path / "bl" / "last.safetensors")
+    assert loaded.metadata["training_steps"] == 60
+
+
+def test_cli_train_command(fake_dataset: Path, tiny_preset: Path, tmp_path: Path) -> None:
+    import typer
+    from typer.testing import CliRunner
+
+    from training.commands.train import train
+
+    app = typer.Typer()  # the graspfield CLI mounts the same function as `train`
+    app.callback()(lambda: None)
+    app.command("train")(train)
+    res = CliRunner().invoke(app, ["train", "--config", str(tiny_preset), "--data",
+                                   str(fake_dataset), "--out", str(tmp_path / "cli"),
+                                   "--steps", "2", "--bf16", "--no-progress",
+                                   "--set", "train.lr=0.01"])
+    assert res.exit_code == 0, res.output
+    meta = load_checkpoint(tmp_path / "cli" / "last.safetensors").metadata
+    assert meta["training_steps"] == 2 and meta["config"]["train"]["lr"] == 0.01

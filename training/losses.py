@@ -1,0 +1,160 @@
+"""Training losses of the grasping field and the baseline.
+
+All SDFs are in GF units (metres × ``GF_SCALE``); the clamp δ is 1 cm metric, i.e.
+``0.01 * GF_SCALE`` = 0.03 GF units. Shapes: ``B`` grasps, ``Q`` query points each.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+from model.config import GF_SCALE
+
+DEFAULT_CLAMP_GF = 0.01 * GF_SCALE
+
+
+def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = DEFAULT_CLAMP_GF,
+               weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean of ``|clamp(pred) - clamp(target)|``, clamp to ``[-delta, delta]``.
+
+    Parameters
+    ----------
+    pred, target : (B, Q) float, GF units
+    delta : float
+        Clamp, GF units.
+    weight : (B, Q) float, optional
+        0/1 mask of supervised points; the mean runs over supervised points only.
+
+    Returns
+    -------
+    () float, GF units
+    """
+    err = (pred.clamp(-delta, delta) - target.clamp(-delta, delta)).abs()
+    if weight is None:
+        return err.mean()
+    return (err * weight).sum() / weight.sum().clamp_min(1.0)
+
+
+def other_mesh_masks(hand_sdf: torch.Tensor, object_sdf: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The paper's mask: which points supervise which SDF while it is on.
+
+    A point was sampled near the surface it is nearer to (``|hand_sdf|`` vs
+    ``|object_sdf|`` of the ground truth). Hand-near points are not supervised on the
+    object SDF and vice versa.
+
+    Parameters
+    ----------
+    hand_sdf, object_sdf : (B, Q) float, ground truth (any units, same for both)
+
+    Returns
+    -------
+    hand_weight, object_weight : (B, Q) float, 0/1
+    """
+    hand_near = hand_sdf.abs() < object_sdf.abs()
+    return hand_near.float(), (~hand_near).float()
+
+
+def reconstruction_loss(pred_hand: torch.Tensor, pred_object: torch.Tensor,
+                        hand_sdf: torch.Tensor, object_sdf: torch.Tensor,
+                        delta: float = DEFAULT_CLAMP_GF, mask: bool = True
+                        ) -> dict[str, torch.Tensor]:
+    """L_rec for both SDFs with the optional other-mesh mask.
+
+    Parameters
+    ----------
+    pred_hand, pred_object, hand_sdf, object_sdf : (B, Q) float, GF units
+    delta : float
+        Clamp, GF units.
+    mask : bool
+        Apply :func:`other_mesh_masks`.
+
+    Returns
+    -------
+    dict
+        ``hand`` and ``object`` clamped L1 (GF units, scalars).
+    """
+    if mask:
+        w_hand, w_object = other_mesh_masks(hand_sdf, object_sdf)
+    else:
+        w_hand = w_object = None
+    return {
+        "hand": clamped_l1(pred_hand, hand_sdf, delta, w_hand),
+        "object": clamped_l1(pred_object, object_sdf, delta, w_object),
+    }
+
+
+def kl_divergence(mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """KL(N(mu, exp(log_std)²) || N(0, I)), summed over latent dims, mean over the batch.
+
+    Parameters
+    ----------
+    mu, log_std : (B, D) float
+
+    Returns
+    -------
+    () float, nats
+    """
+    kl = 0.5 * (mu.pow(2) + torch.exp(2 * log_std) - 1.0) - log_std
+    return kl.sum(dim=1).mean()
+
+
+def part_cross_entropy(part_logits: torch.Tensor, hand_part: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the part head, ignoring label −1 (far from the hand).
+
+    Parameters
+    ----------
+    part_logits : (B, Q, 6) float
+    hand_part : (B, Q) int64, −1 = ignore
+
+    Returns
+    -------
+    () float; 0 (with a gradient path) when no point is labelled
+    """
+    logits = part_logits.reshape(-1, part_logits.shape[-1]).float()
+    labels = hand_part.reshape(-1)
+    valid = labels >= 0
+    loss = F.cross_entropy(logits, labels.clamp_min(0), reduction="none")
+    return (loss * valid).sum() / valid.sum().clamp_min(1)
+
+
+def interpenetration_loss(pred_hand: torch.Tensor, pred_object: torch.Tensor) -> torch.Tensor:
+    """L_ip: mean over points of ``max(-(sdf_h + sdf_o), 0)`` (GF units).
+
+    Positive where a point is deep inside both surfaces (the paper's Σ, averaged so that
+    its scale does not depend on the number of query points).
+    """
+    return F.relu(-(pred_hand + pred_object)).mean()
+
+
+def contact_loss(pred_hand: torch.Tensor, pred_object: torch.Tensor,
+                 alpha: float = 0.005, delta: float = DEFAULT_CLAMP_GF) -> torch.Tensor:
+    """L_cont: pull the object surface onto predicted hand-surface points.
+
+    For points the network puts on the hand surface (``|sdf_h| < delta``) the loss is
+    ``min(alpha * (sdf_o / delta)², 1)``, averaged over those points: with ``sdf_o`` in
+    units of the clamp, ``alpha`` plays the paper's α.
+
+    Parameters
+    ----------
+    pred_hand, pred_object : (B, Q) float, GF units
+    alpha : float
+    delta : float
+        GF units.
+    """
+    near = (pred_hand.detach().abs() < delta).float()
+    term = torch.clamp(alpha * (pred_object / delta).pow(2), max=1.0)
+    return (term * near).sum() / near.sum().clamp_min(1.0)
+
+
+def hand_parameter_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor]
+                        ) -> torch.Tensor:
+    """Baseline: mean squared error on ``hand_pose`` (rad) and ``betas``."""
+    return F.mse_loss(pred["hand_pose"], target["hand_pose"]) + F.mse_loss(
+        pred["betas"], target["betas"])
+
+
+def vertex_loss(pred_vertices: torch.Tensor, target_vertices: torch.Tensor) -> torch.Tensor:
+    """Baseline: mean Euclidean distance between corresponding vertices (GF units)."""
+    return (pred_vertices - target_vertices).norm(dim=-1).mean()
