@@ -86,7 +86,16 @@ def _reconstructor(cls: Any, base: Any, state: Any) -> Any:
     return copyreg._reconstructor(cls, base, state)  # type: ignore[attr-defined]
 
 
+def _codecs_encode(text: Any, encoding: str = "utf-8", errors: str = "strict") -> bytes:
+    """``_codecs.encode`` restricted to text: Python 3 writes ``bytes`` (numpy array
+    data) into protocol-2 pickles as ``_codecs.encode(str, 'latin1')``."""
+    if not isinstance(text, str) or not isinstance(encoding, str):
+        raise UnsafePickleError("refusing '_codecs.encode' on a non-string argument")
+    return text.encode(encoding, errors)
+
+
 _ALLOWED: dict[tuple[str, str], Any] = {
+    ("_codecs", "encode"): _codecs_encode,
     ("chumpy.ch", "Ch"): _ChStub,
     ("chumpy.reordering", "Select"): _SelectStub,
     ("scipy.sparse.csc", "csc_matrix"): _CscStub,

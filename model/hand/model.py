@@ -108,8 +108,11 @@ class HandModel(nn.Module):
         self.register_buffer("posedirs", torch.as_tensor(posedirs, dtype=dtype))
         self.register_buffer("j_regressor", torch.as_tensor(
             np.asarray(arrays["J_regressor"], dtype=np.float64), dtype=dtype))
-        self.register_buffer("lbs_weights", torch.as_tensor(
-            np.asarray(arrays["weights"], dtype=np.float64), dtype=dtype))
+        # Renormalised: weights stored as float32 sum to 1 only within ~4e-8, which
+        # would move the zero-pose hand off ``v_template`` by ~1e-8 m.
+        lbs_weights = np.asarray(arrays["weights"], dtype=np.float64)
+        lbs_weights = lbs_weights / lbs_weights.sum(axis=1, keepdims=True)
+        self.register_buffer("lbs_weights", torch.as_tensor(lbs_weights, dtype=dtype))
         self.register_buffer("hands_components", torch.as_tensor(
             np.asarray(arrays["hands_components"], dtype=np.float64), dtype=dtype))
         self.register_buffer("hands_mean", torch.as_tensor(

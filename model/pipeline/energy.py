@@ -1,0 +1,256 @@
+"""Differentiable energy terms over hand parameters, shared by every optimiser.
+
+The data generator's grasp synthesis, the hand fit to a predicted field and
+the physics-aware refinement all minimise sums of these terms over the same
+hand parameters (see DESIGN §2). Every term is batched: inputs carry a
+leading batch dimension ``B`` and each term returns a ``(B,)`` tensor, so a
+batch of independent problems is optimised in one pass.
+
+Units: distances in metres; SDF callables map ``(B, N, 3)`` points (metres)
+to ``(B, N)`` signed distances (negative inside).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+
+SDFFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+def joint_limit_penalty(hand_pose: torch.Tensor, joint_axes: torch.Tensor,
+                        joint_limits: torch.Tensor) -> torch.Tensor:
+    """Squared violation (rad²) of per-joint flexion/abduction/twist limits.
+
+    Parameters
+    ----------
+    hand_pose : (B, 45) axis-angle, rest-frame axes
+    joint_axes : (15, 3, 3) rows flexion, abduction, twist axes
+    joint_limits : (15, 3, 2) radians (min, max)
+    """
+    comps = torch.einsum("jki,bji->bjk", joint_axes, hand_pose.reshape(-1, 15, 3))
+    low = torch.relu(joint_limits[..., 0] - comps)
+    high = torch.relu(comps - joint_limits[..., 1])
+    return (low.square() + high.square()).sum(dim=(1, 2))
+
+
+def pose_prior(hand_pose: torch.Tensor, hands_mean: torch.Tensor,
+               hands_components: torch.Tensor, stds: torch.Tensor | None = None) -> torch.Tensor:
+    """Gaussian pose prior in the PCA space of grasping poses (dimensionless).
+
+    ``0.5 * sum((c_k / std_k)^2)`` with ``c = (pose - mean) @ components.T``;
+    without ``stds`` the components are weighted by their rank (later
+    components, which real grasps use little, cost more).
+    """
+    coeffs = (hand_pose - hands_mean) @ hands_components.T
+    if stds is None:
+        stds = 1.0 / (1.0 + torch.arange(coeffs.shape[1], dtype=coeffs.dtype,
+                                         device=coeffs.device) / 4.0)
+    return 0.5 * (coeffs / stds).square().sum(dim=1)
+
+
+def penetration_energy(sdf_values: torch.Tensor) -> torch.Tensor:
+    """Sum of squared penetration depths (m²) of points inside a surface.
+
+    Parameters
+    ----------
+    sdf_values : (B, N) signed distances of hand points to the object
+    """
+    return torch.relu(-sdf_values).square().sum(dim=1)
+
+
+def soft_min(values: torch.Tensor, temperature: float, dim: int = -1) -> torch.Tensor:
+    """Differentiable minimum (``-T log sum exp(-x / T)``), metres in, metres out."""
+    return -temperature * torch.logsumexp(-values / temperature, dim=dim)
+
+
+def contact_attraction(sdf_values: torch.Tensor, zones: list[torch.Tensor],
+                       temperature: float = 0.002, reach: float = 0.05) -> torch.Tensor:
+    """Pull each contact zone's closest point onto the surface (m²).
+
+    For every zone (a set of hand vertex indices, e.g. a fingertip pad) the
+    soft-minimum distance to the object is driven to zero; zones farther than
+    ``reach`` are attracted with a bounded (linear) force so one unreachable
+    zone does not dominate.
+
+    Parameters
+    ----------
+    sdf_values : (B, V) signed distance of every hand vertex to the object
+    zones : list of (k,) int64 vertex-index tensors
+    """
+    terms = []
+    for zone in zones:
+        d = soft_min(torch.abs(sdf_values[:, zone]), temperature)
+        terms.append(torch.where(d < reach, d.square(), reach * (2 * d - reach)))
+    return torch.stack(terms, dim=1).sum(dim=1)
+
+
+def chamfer_one_way(source: torch.Tensor, target: torch.Tensor,
+                    source_mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean squared distance (m²) from each source point to its nearest target point.
+
+    Parameters
+    ----------
+    source : (B, N, 3)
+    target : (B, M, 3)
+    source_mask : (B, N) bool, points to include (None = all)
+    """
+    d2 = torch.cdist(source, target).square().min(dim=2).values
+    if source_mask is None:
+        return d2.mean(dim=1)
+    m = source_mask.to(d2.dtype)
+    return (d2 * m).sum(dim=1) / m.sum(dim=1).clamp_min(1.0)
+
+
+def per_part_chamfer(hand_vertices: torch.Tensor, vertex_parts: torch.Tensor,
+                     points: torch.Tensor, point_parts: torch.Tensor,
+                     n_parts: int = 6) -> torch.Tensor:
+    """Symmetric Chamfer (m²) computed within each hand part, averaged over parts present.
+
+    This is the official GF ``pcl2mano`` objective: predicted hand-surface
+    points labelled by the part head are matched only to the same part of the
+    hand model, which removes the left/right and finger-swap ambiguities of a
+    plain Chamfer fit.
+
+    Parameters
+    ----------
+    hand_vertices : (B, V, 3) hand model vertices
+    vertex_parts : (V,) int64 part of every model vertex
+    points : (B, N, 3) target surface points
+    point_parts : (B, N) int64 part label of every target point (-1 = ignore)
+    """
+    total = torch.zeros(hand_vertices.shape[0], dtype=hand_vertices.dtype,
+                        device=hand_vertices.device)
+    count = torch.zeros_like(total)
+    for part in range(n_parts):
+        model_pts = hand_vertices[:, vertex_parts == part]
+        mask = point_parts == part
+        present = mask.any(dim=1)
+        if model_pts.shape[1] == 0 or not bool(present.any()):
+            continue
+        d = torch.cdist(points, model_pts).square()  # (B, N, Vp)
+        forward = (d.min(dim=2).values * mask).sum(dim=1) / mask.sum(dim=1).clamp_min(1)
+        big = torch.finfo(d.dtype).max / 4
+        backward = torch.where(mask[:, :, None], d, big).min(dim=1).values.mean(dim=1)
+        term = torch.where(present, forward + backward, torch.zeros_like(forward))
+        total = total + term
+        count = count + present.to(total.dtype)
+    return total / count.clamp_min(1.0)
+
+
+def shape_prior(betas: torch.Tensor) -> torch.Tensor:
+    """``0.5 * |betas|^2`` (betas ~ N(0, I))."""
+    return 0.5 * betas.square().sum(dim=1)
+
+
+@dataclass
+class HandParameters:
+    """Leaf tensors being optimised (all (B, ·), float32).
+
+    ``hand_pose`` is the full 45-d axis-angle; ``betas`` (B, 10).
+    """
+
+    global_orient: torch.Tensor
+    hand_pose: torch.Tensor
+    betas: torch.Tensor
+    transl: torch.Tensor
+    frozen: set[str] = field(default_factory=set)
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {"global_orient": self.global_orient, "hand_pose": self.hand_pose,
+                "betas": self.betas, "transl": self.transl}
+
+    def trainable(self) -> list[torch.Tensor]:
+        return [t for k, t in self.tensors().items() if k not in self.frozen]
+
+    def detach(self) -> HandParameters:
+        return HandParameters(**{k: t.detach().clone() for k, t in self.tensors().items()})
+
+    def select(self, index: torch.Tensor) -> HandParameters:
+        return HandParameters(**{k: t.detach()[index].clone() for k, t in self.tensors().items()})
+
+
+def optimise(params: HandParameters, energy: Callable[[HandParameters], torch.Tensor],
+             steps: int, lr: float | dict[str, float] = 0.01,
+             schedule: Callable[[int], float] | None = None) -> torch.Tensor:
+    """Minimise a batched energy with Adam, in place; returns the final (B,) energies.
+
+    The energy returns one value per batch element; their sum is minimised,
+    which is the same as minimising each independently (no coupling).
+    ``lr`` may be one rate or one per parameter name; ``schedule(step)``
+    multiplies it. The loop is bounded by ``steps``.
+    """
+    names = [k for k in params.tensors() if k not in params.frozen]
+    for k in names:
+        params.tensors()[k].requires_grad_(True)
+    rates = lr if isinstance(lr, dict) else dict.fromkeys(names, lr)
+    opt = torch.optim.Adam([{"params": [params.tensors()[k]], "lr": rates.get(k, 0.01),
+                             "base_lr": rates.get(k, 0.01)} for k in names])
+    for step in range(int(steps)):
+        if schedule is not None:
+            for group in opt.param_groups:
+                group["lr"] = group["base_lr"] * schedule(step)
+        opt.zero_grad(set_to_none=True)
+        value = energy(params)
+        value.sum().backward()
+        opt.step()
+    with torch.no_grad():
+        final = energy(params).detach()
+    for t in params.tensors().values():
+        t.requires_grad_(False)
+    return final
+
+
+def keypoint_separation(points: torch.Tensor, pairs: torch.Tensor, min_distance: float) -> torch.Tensor:
+    """Penalty (m²) for pairs of keypoints closer than ``min_distance``.
+
+    A cheap self-collision proxy: keypoints of different fingers (joints and
+    tips) stand in for the finger volumes around them.
+
+    Parameters
+    ----------
+    points : (B, K, 3)
+    pairs : (P, 2) int64 indices into K
+    """
+    d = torch.linalg.norm(points[:, pairs[:, 0]] - points[:, pairs[:, 1]], dim=-1)
+    return torch.relu(min_distance - d).square().sum(dim=1)
+
+
+def point_segment_distance(points: torch.Tensor, seg_a: torch.Tensor,
+                           seg_b: torch.Tensor) -> torch.Tensor:
+    """Distance (m) from points to segments.
+
+    Parameters
+    ----------
+    points : (B, N, 3)
+    seg_a, seg_b : (B, S, 3) segment end points
+
+    Returns
+    -------
+    (B, N, S)
+    """
+    ab = seg_b - seg_a  # (B, S, 3)
+    ap = points[:, :, None, :] - seg_a[:, None, :, :]  # (B, N, S, 3)
+    t = (ap * ab[:, None]).sum(-1) / ab.square().sum(-1).clamp_min(1e-12)[:, None]
+    closest = seg_a[:, None] + t.clamp(0, 1)[..., None] * ab[:, None]
+    return torch.linalg.norm(points[:, :, None, :] - closest, dim=-1)
+
+
+def capsule_penetration(points: torch.Tensor, seg_a: torch.Tensor, seg_b: torch.Tensor,
+                        radii: torch.Tensor) -> torch.Tensor:
+    """Squared depth (m²) of points inside a set of capsules, summed.
+
+    The symmetric counterpart of :func:`penetration_energy`: object surface
+    points inside the hand's capsule proxies (one per bone), so thin object
+    parts cannot pass *through* a finger between its vertices.
+
+    Parameters
+    ----------
+    points : (B, N, 3) object surface points
+    seg_a, seg_b : (B, S, 3) capsule axes (posed bones)
+    radii : (S,) capsule radii, metres
+    """
+    depth = torch.relu(radii - point_segment_distance(points, seg_a, seg_b))
+    return depth.square().sum(dim=(1, 2))

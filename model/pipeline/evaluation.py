@@ -1,0 +1,343 @@
+"""Grasp-synthesis evaluation (the paper's Table 1 layout) and the meshing benchmark.
+
+Columns: ``GT`` (the dataset's synthesised grasps), ``Baseline`` (the parameter-regressing
+VAE), ``GF`` (field → mesh → fit, the paper's pipeline) and ``GF + refinement``. Rows:
+contact ratio (%), intersection volume (cm³, 0.5 cm voxels), intersection depth (cm),
+simulation displacement mean ± std (cm, gravity −z), diversity (k-means entropy and
+cluster size on object-frame keypoints) and time per grasp (s). All metrics are measured
+against the *true* object mesh; the networks only see a point cloud sampled from it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from model.geometry.frames import GF_SCALE
+from model.geometry.sampling import sample_surface
+from model.hand import PART_NAMES, HandModel
+from model.pipeline.results import GraspMetrics
+
+COLUMNS = ("GT", "Baseline", "GF", "GF + refinement")
+ROWS = ("contact ratio %", "intersection volume cm3", "intersection depth cm",
+        "simulation displacement cm", "diversity entropy", "diversity cluster size cm",
+        "time per grasp s")
+CLOUD_POINTS = 3000
+
+
+def grasp_metrics(hand_vertices: ArrayLike, hand_faces: ArrayLike, vertex_parts: ArrayLike,
+                  object_vertices: ArrayLike, object_faces: ArrayLike,
+                  depth_samples: int = 2000) -> GraspMetrics:
+    """Contact, penetration depth and intersection volume of one hand against one object.
+
+    Parameters
+    ----------
+    hand_vertices : (V, 3) metres
+    hand_faces : (F, 3) int
+    vertex_parts : (V,) int, 0 palm .. 5 little
+    object_vertices : (n, 3) metres, same frame
+    object_faces : (m, 3) int
+    depth_samples : hand surface samples added to the vertices for the depth
+    """
+    from model.metrics.contact import contact_report
+    from model.metrics.intersection import intersection_volume_cm3, penetration_depth_cm
+
+    report = contact_report(hand_vertices, hand_faces, vertex_parts, object_vertices, object_faces)
+    depth = penetration_depth_cm(hand_vertices, hand_faces, object_vertices, object_faces,
+                                 n_samples=depth_samples)
+    volume = intersection_volume_cm3(hand_vertices, hand_faces, object_vertices, object_faces)
+    return GraspMetrics(in_contact=report.in_contact,
+                        per_finger={k: bool(report.per_part.get(k, False)) for k in PART_NAMES},
+                        fingers_in_contact=report.fingers_in_contact,
+                        penetration_depth_cm=float(depth), intersection_volume_cm3=float(volume))
+
+
+@dataclass
+class EvalObject:
+    """One object to evaluate on: mesh in metres (object frame) and optional GT hands."""
+
+    object_id: str
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    gt_params: list[dict[str, NDArray[np.float32]]] = field(default_factory=list)
+
+
+@dataclass
+class _Column:
+    contact: list[bool] = field(default_factory=list)
+    volume: list[float] = field(default_factory=list)
+    depth: list[float] = field(default_factory=list)
+    simulation: list[float] = field(default_factory=list)
+    keypoints: list[NDArray[np.float64]] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+
+    def add(self, metrics: GraspMetrics, joints: NDArray[np.float64], centre: NDArray,
+            simulation: float | None) -> None:
+        self.contact.append(metrics.in_contact)
+        self.volume.append(metrics.intersection_volume_cm3)
+        self.depth.append(metrics.penetration_depth_cm)
+        if simulation is not None:
+            self.simulation.append(simulation)
+        self.keypoints.append(np.asarray(joints) - centre)
+
+    def summary(self, seed: int) -> dict[str, Any]:
+        from model.metrics.diversity import grasp_diversity
+
+        n = len(self.contact)
+        if n == 0:
+            return dict.fromkeys(ROWS) | {"count": 0}
+        out: dict[str, Any] = {
+            "count": n,
+            "contact ratio %": 100.0 * float(np.mean(self.contact)),
+            "intersection volume cm3": float(np.mean(self.volume)),
+            "intersection depth cm": float(np.mean(self.depth)),
+            "simulation displacement cm": (
+                {"mean": float(np.mean(self.simulation)), "std": float(np.std(self.simulation))}
+                if self.simulation else None),
+            "time per grasp s": float(np.mean(self.seconds)) if self.seconds else None,
+        }
+        clusters = min(20, n)
+        if clusters >= 2:
+            div = grasp_diversity(np.stack(self.keypoints), n_clusters=clusters, seed=seed)
+            out["diversity entropy"] = float(div.entropy)
+            out["diversity cluster size cm"] = float(div.mean_cluster_size_cm)
+        else:
+            out["diversity entropy"] = out["diversity cluster size cm"] = None
+        return out
+
+
+def _simulate(hand_v: NDArray, hand_f: NDArray, obj: EvalObject) -> float:
+    from model.metrics.simulation import simulation_displacement_cm
+
+    return float(simulation_displacement_cm(hand_v, hand_f, obj.vertices, obj.faces,
+                                            gravity=(0.0, 0.0, -9.8)).displacement_cm)
+
+
+def _hand_from_params(hand: HandModel, params: dict[str, ArrayLike]) -> tuple[NDArray, NDArray]:
+    with torch.no_grad():
+        out = hand(**{k: torch.as_tensor(np.asarray(params[k], np.float32)).reshape(1, -1)
+                      for k in ("global_orient", "hand_pose", "betas", "transl")})
+    return out.vertices[0].numpy().astype(np.float64), out.joints[0].numpy().astype(np.float64)
+
+
+def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
+                             samples_per_object: int = 5, seed: int = 0,
+                             baseline: torch.nn.Module | None = None, simulate: bool = True,
+                             progress: Any = None) -> dict[str, Any]:
+    """Fill the Table-1 columns on ``objects``.
+
+    Parameters
+    ----------
+    generator : model.pipeline.generator.Generator
+    objects : EvalObject list (meshes in metres; GT hands, if any, as parameters)
+    samples_per_object : grasps drawn per object for the networks
+    seed : base seed (object ``i`` uses ``seed + 1000 i``)
+    baseline : BaselineVAE, optional (column left empty without it)
+    simulate : run the pybullet stability test (slowest metric)
+    progress : callable(str), optional, called once per object
+
+    Returns
+    -------
+    dict
+        ``columns``, ``rows``, ``table`` (column -> row -> value), ``objects`` (count),
+        ``failed`` (draws with no hand surface), ``timings`` (mean seconds per stage).
+    """
+    hand = generator.hand
+    faces = np.asarray(hand.faces)
+    parts = np.asarray(hand.vertex_parts)
+    cols = {c: _Column() for c in COLUMNS}
+    failed = 0
+    stage_times: dict[str, list[float]] = {}
+    for i, obj in enumerate(objects):
+        obj_seed = seed + 1000 * i
+        cloud, _, _ = sample_surface(obj.vertices, obj.faces, CLOUD_POINTS, obj_seed)
+        centre = cloud.mean(0)
+        for params in obj.gt_params:
+            hv, hj = _hand_from_params(hand, params)
+            m = grasp_metrics(hv, faces, parts, obj.vertices, obj.faces)
+            cols["GT"].add(m, hj, centre, _simulate(hv, faces, obj) if simulate else None)
+        if baseline is not None:
+            for k in range(samples_per_object):
+                t = time.perf_counter()
+                hv, hj = sample_baseline(baseline, hand, cloud, generator.num_object_points,
+                                         obj_seed + k)
+                cols["Baseline"].seconds.append(time.perf_counter() - t)
+                m = grasp_metrics(hv, faces, parts, obj.vertices, obj.faces)
+                cols["Baseline"].add(m, hj, centre, _simulate(hv, faces, obj) if simulate else None)
+        run = generator.run(cloud, samples_per_object, obj_seed, refine=True,
+                            object_mesh=(obj.vertices, obj.faces))
+        res = run.result
+        failed += res.failed
+        for stage, value in res.timings.items():
+            stage_times.setdefault(stage, []).append(value)
+        n = max(len(res.grasps), 1)
+        total = res.timings["total"] - res.timings.get("metrics", 0.0)
+        without_refine = total - res.timings.get("refine", 0.0)
+        for g, grasp in enumerate(res.grasps):
+            before = grasp.metrics_before_refine
+            after = grasp.metrics
+            if before is None or after is None:
+                continue
+            fv = run.fitted_vertices[g]
+            cols["GF"].add(before, run.fitted_joints[g], centre,
+                           _simulate(fv, faces, obj) if simulate else None)
+            cols["GF"].seconds.append(without_refine / n)
+            cols["GF + refinement"].add(after, grasp.hand.joints, centre,
+                                        _simulate(grasp.hand.vertices, faces, obj)
+                                        if simulate else None)
+            cols["GF + refinement"].seconds.append(total / n)
+        if progress is not None:
+            progress(f"{obj.object_id}: {len(res.grasps)} grasps, {res.failed} failed, "
+                     f"{res.timings['total']:.1f} s")
+    table = {c: cols[c].summary(seed) for c in COLUMNS}
+    return {"columns": list(COLUMNS), "rows": list(ROWS), "table": table,
+            "objects": len(objects), "samples_per_object": samples_per_object,
+            "failed": failed,
+            "timings": {k: float(np.mean(v)) for k, v in stage_times.items()}}
+
+
+def sample_baseline(baseline: torch.nn.Module, hand: HandModel, cloud_m: ArrayLike,
+                    num_points: int, seed: int) -> tuple[NDArray, NDArray]:
+    """One baseline grasp for a cloud (caller frame, metres): hand vertices and joints."""
+    pts = np.asarray(cloud_m, np.float64)
+    centre = pts.mean(0)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(pts), num_points, replace=len(pts) < num_points)
+    enc = torch.as_tensor((pts[idx] - centre) * GF_SCALE, dtype=torch.float32)[None]
+    with torch.no_grad():
+        code = baseline.encode_object(enc)
+        params = baseline.decode(baseline.sample_latent(code, 1, seed))
+        out = hand(params["global_orient"], params["hand_pose"], params["betas"],
+                   params["transl"])
+    return (out.vertices[0].numpy().astype(np.float64) + centre,
+            out.joints[0].numpy().astype(np.float64) + centre)
+
+
+# ---------------------------------------------------------------------- datasets
+def dataset_objects(root: str | Path, split: str = "test", max_objects: int | None = None,
+                    gt_per_object: int | None = None) -> list[EvalObject]:
+    """Objects of a dataset split (docs/DATA_FORMAT.md) with their stored grasps as GT."""
+    from training.dataset import read_shard, shard_paths
+
+    root = Path(root)
+    manifest = json.loads((root / "manifest.json").read_text())
+    ids = [o["id"] for o in manifest["objects"]]
+    gt: dict[int, list[dict[str, NDArray[np.float32]]]] = {}
+    keys = ("global_orient", "hand_pose", "betas", "transl", "object_index")
+    for path in shard_paths(root, split):
+        arrays = read_shard(path, keys)
+        for g, index in enumerate(np.asarray(arrays["object_index"])):
+            gt.setdefault(int(index), []).append(
+                {k: np.asarray(arrays[k][g], np.float32) for k in keys[:4]})
+    objects = []
+    for index in sorted(gt):
+        if max_objects is not None and len(objects) >= max_objects:
+            break
+        with np.load(root / "objects" / f"{ids[index]}.npz", allow_pickle=False) as data:
+            vertices, faces = np.asarray(data["vertices"], np.float64), np.asarray(data["faces"])
+        grasps = gt[index] if gt_per_object is None else gt[index][:gt_per_object]
+        objects.append(EvalObject(ids[index], vertices, faces.astype(np.int64), grasps))
+    return objects
+
+
+def folder_objects(path: str | Path, max_objects: int | None = None) -> list[EvalObject]:
+    """Any folder of meshes (``training.data.importer.import_folder``), no GT."""
+    from training.data.importer import import_folder
+
+    result = import_folder(path)
+    objs = [EvalObject(o.object_id, np.asarray(o.vertices, np.float64),
+                       np.asarray(o.faces, np.int64)) for o in result.accepted]
+    return objs[:max_objects] if max_objects is not None else objs
+
+
+# ---------------------------------------------------------------------- tables
+def _cell(value: Any) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, dict):
+        return f"{value['mean']:.2f} ± {value['std']:.2f}"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "–"
+    return f"{value:.2f}" if isinstance(value, float) else str(value)
+
+
+def markdown_table(report: dict[str, Any], paper: bool = True) -> str:
+    """The report as a Markdown table (columns GT, Baseline, GF, GF + refinement)."""
+    cols = report["columns"]
+    lines = ["| grasp synthesis | " + " | ".join(cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for row in report["rows"]:
+        lines.append(f"| {row} | " + " | ".join(_cell(report["table"][c].get(row)) for c in cols)
+                     + " |")
+    lines.append("| grasps | " + " | ".join(str(report["table"][c].get("count", 0)) for c in cols)
+                 + " |")
+    if paper:
+        lines += ["", "Paper (ObMan test objects): Baseline 66.89 % / 14.46 cm³ / 0.94 cm / "
+                  "4.56 cm; GF 89.4 % / 6.05 cm³ / 0.56 cm / 2.07 cm; GT displacement 1.66 cm."]
+    return "\n".join(lines) + "\n"
+
+
+def save_report(report: dict[str, Any], out: str | Path, stem: str = "eval") -> tuple[Path, Path]:
+    """Write ``stem.json`` and ``stem.md`` under ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = out / f"{stem}.json", out / f"{stem}.md"
+    json_path.write_text(json.dumps(report, indent=2, default=float))
+    md_path.write_text(markdown_table(report))
+    return json_path, md_path
+
+
+# ---------------------------------------------------------------------- bench
+def benchmark_meshing(generator: Any, clouds: Iterable[ArrayLike], num_grasps: int = 1,
+                      seed: int = 0) -> dict[str, Any]:
+    """The paper's dense two-stage 128³ meshing vs ours on the same latents.
+
+    Dense: fp32, scene box [-1, 1]³ (the paper). Ours: adaptive, bf16, box around the
+    object. Returns queries and seconds per mode, the speed-ups and the Chamfer (cm²)
+    between the two hand meshes (metres).
+    """
+    from model.metrics.reconstruction import chamfer_distance_cm2
+
+    rows = []
+    cfg = generator.config
+    for i, cloud in enumerate(clouds):
+        _, centred, enc = generator.prepare_object(cloud, seed + i)
+        with torch.no_grad():
+            code = generator.net.encode_object(enc)
+        for k in range(num_grasps):
+            latent = generator.net.sample_latent(code, 1, seed + i * 1000 + k)[0]
+            bf16 = cfg.bf16
+            cfg.bf16 = False
+            dense = generator.decode_grasp(latent, (np.full(3, -1.0), np.full(3, 1.0)), 0, "dense")
+            cfg.bf16 = bf16
+            ours = generator.decode_grasp(latent, _bounds(centred), 0, "adaptive")
+            dense_s, ours_s = dense.mesh_seconds, ours.mesh_seconds
+            chamfer = (chamfer_distance_cm2(dense.vertices_m, ours.vertices_m)
+                       if len(dense.vertices_m) and len(ours.vertices_m) else float("nan"))
+            rows.append({"object": i, "grasp": k, "dense_queries": dense.num_queries,
+                         "adaptive_queries": ours.num_queries, "dense_s": dense_s,
+                         "adaptive_s": ours_s, "chamfer_cm2": chamfer})
+    dq = sum(r["dense_queries"] for r in rows)
+    aq = sum(r["adaptive_queries"] for r in rows)
+    ds = sum(r["dense_s"] for r in rows)
+    as_ = sum(r["adaptive_s"] for r in rows)
+    chamfers = [r["chamfer_cm2"] for r in rows if math.isfinite(r["chamfer_cm2"])]
+    return {"rows": rows, "dense_queries": dq, "adaptive_queries": aq,
+            "query_ratio": dq / max(aq, 1), "dense_s": ds, "adaptive_s": as_,
+            "speedup": ds / max(as_, 1e-9),
+            "chamfer_cm2_mean": float(np.mean(chamfers)) if chamfers else None}
+
+
+def _bounds(centred_m: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    from model.pipeline.field import meshing_bounds
+
+    return meshing_bounds(centred_m * GF_SCALE)

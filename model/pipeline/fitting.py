@@ -1,0 +1,321 @@
+"""Fit the hand model to predicted hand-surface points labelled by part (official ``pcl2mano``).
+
+Objective: the per-part Chamfer distance between the target points and the hand model's
+vertices of the same part (palm to palm, thumb to thumb, ...), which removes the
+finger-swap and mirror ambiguities of a plain Chamfer fit. Procedure, batched over
+grasps × initialisations in one optimisation:
+
+1. initial rigid pose per grasp from the part centroids: the Kabsch rotation and
+   translation mapping the rest hand's part centroids (in the mean grasping pose) onto
+   the target's; the other initialisations perturb it by random rotations;
+2. rigid stage: Adam on ``global_orient`` and ``transl``;
+3. full stage: all parameters, with the pose prior, joint limits and shape prior;
+4. keep, per grasp, the initialisation with the lowest per-part Chamfer.
+
+All positions are metres in the frame of the target points.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from model.geometry.transforms import axis_angle_to_matrix, matrix_to_axis_angle
+from model.hand import HandModel
+from model.pipeline.energy import (
+    HandParameters,
+    joint_limit_penalty,
+    optimise,
+    pose_prior,
+    shape_prior,
+)
+
+NUM_PARTS = 6
+CM2_PER_M2 = 1.0e4
+
+
+@dataclass
+class FitConfig:
+    """Settings of :func:`fit_hand`.
+
+    Attributes
+    ----------
+    num_inits : initialisations per grasp (the first is the centroid Kabsch pose)
+    rigid_steps, full_steps : Adam steps of the two stages
+    num_points : target points used (random subset, seeded)
+    perturb_deg : largest random rotation of the other initialisations, degrees
+    match_every : recompute the nearest-neighbour matches every this many steps
+    pose_weight, joint_limit_weight, shape_weight : prior weights; the Chamfer term is
+        in cm², the pose prior dimensionless, the joint-limit penalty in rad²
+    """
+
+    num_inits: int = 4
+    rigid_steps: int = 30
+    full_steps: int = 120
+    num_points: int = 800
+    perturb_deg: float = 40.0
+    match_every: int = 3
+    pose_weight: float = 2.0e-4
+    joint_limit_weight: float = 1.0
+    shape_weight: float = 1.0e-3
+
+
+@dataclass
+class FitOutput:
+    """Best fit per grasp (torch, float32, metres).
+
+    Attributes
+    ----------
+    params : HandParameters, (G, ·)
+    vertices : (G, V, 3)
+    joints : (G, 21, 3) OpenPose order
+    chamfer_m2 : (G,) per-part symmetric Chamfer of the kept fit, m²
+    fit_error_m : (G,) mean distance of the target points to the same part of the hand, m
+    """
+
+    params: HandParameters
+    vertices: torch.Tensor
+    joints: torch.Tensor
+    chamfer_m2: torch.Tensor
+    fit_error_m: torch.Tensor
+
+
+class PartTargets:
+    """Target points grouped by part, padded per part: (B, N_p, 3) points and (B, N_p) masks."""
+
+    def __init__(self, points: list[NDArray[np.floating]], parts: list[NDArray[np.integer]],
+                 vertex_parts: NDArray[np.integer], max_part_vertices: int = 300) -> None:
+        # An evenly strided subset of each part's vertices keeps the nearest-neighbour
+        # matrices small (the palm alone has ~860 vertices); ~4 mm spacing is ample.
+        self.vertex_index = []
+        for p in range(NUM_PARTS):
+            index = np.flatnonzero(vertex_parts == p)
+            stride = max(1, math.ceil(len(index) / max_part_vertices))
+            self.vertex_index.append(torch.as_tensor(index[::stride]))
+        self.points: list[torch.Tensor] = []
+        self.masks: list[torch.Tensor] = []
+        for p in range(NUM_PARTS):
+            groups = [np.asarray(x, np.float32)[np.asarray(lab) == p]
+                      for x, lab in zip(points, parts, strict=True)]
+            width = max(1, max(len(g) for g in groups))
+            pts = torch.zeros(len(groups), width, 3)
+            mask = torch.zeros(len(groups), width, dtype=torch.bool)
+            for i, g in enumerate(groups):
+                pts[i, : len(g)] = torch.from_numpy(g)
+                mask[i, : len(g)] = True
+            self.points.append(pts)
+            self.masks.append(mask)
+
+    def repeat(self, times: int) -> PartTargets:
+        """Each grasp's targets repeated ``times`` times (grasp-major), for the initialisations."""
+        out = PartTargets.__new__(PartTargets)
+        out.vertex_index = self.vertex_index
+        out.points = [p.repeat_interleave(times, dim=0) for p in self.points]
+        out.masks = [m.repeat_interleave(times, dim=0) for m in self.masks]
+        return out
+
+    def centroids(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-grasp part centroids (G, 6, 3) and presence (G, 6) bool."""
+        cents, present = [], []
+        for pts, mask in zip(self.points, self.masks, strict=True):
+            m = mask.float()
+            cents.append((pts * m[..., None]).sum(1) / m.sum(1, keepdim=True).clamp_min(1.0))
+            present.append(mask.any(1))
+        return torch.stack(cents, 1), torch.stack(present, 1)
+
+    def chamfer(self, vertices: torch.Tensor, refresh: bool = True
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-part symmetric Chamfer (B,) m² and mean one-way target→hand distance (B,) m.
+
+        ``refresh=False`` reuses the nearest-neighbour matches of the last refreshed call
+        (ICP-style; the matches change little between small optimiser steps, and finding
+        them is most of the cost).
+        """
+        if refresh or not hasattr(self, "_matches"):
+            self._matches: list[tuple[torch.Tensor, torch.Tensor] | None] = []
+            refresh = True
+        total = torch.zeros(vertices.shape[0], dtype=vertices.dtype)
+        count = torch.zeros_like(total)
+        one_way = torch.zeros_like(total)
+        n_points = torch.zeros_like(total)
+        for part, (index, pts, mask) in enumerate(zip(self.vertex_index, self.points,
+                                                      self.masks, strict=True)):
+            if len(index) == 0 or not bool(mask.any()):
+                if refresh:
+                    self._matches.append(None)
+                continue
+            model_pts = vertices[:, index]
+            # Nearest neighbours without autograd (the (B, N_p, V_p) distance matrix is the
+            # cost), then differentiable distances of the matched pairs only: the gradient
+            # of a min is the gradient of its argmin term, so this is exact and ~20x faster.
+            if refresh:
+                with torch.no_grad():
+                    dist = torch.cdist(pts, model_pts)
+                    to_model = dist.min(dim=2).indices  # (B, N_p)
+                    if not bool(mask.all()):
+                        dist = dist.masked_fill(~mask[:, :, None], float("inf"))
+                    to_target = dist.min(dim=1).indices  # (B, V_p)
+                self._matches.append((to_model, to_target))
+            else:
+                to_model, to_target = self._matches[part]  # type: ignore[misc]
+            m = mask.to(vertices.dtype)
+            matched = torch.gather(model_pts, 1, to_model[..., None].expand(-1, -1, 3))
+            near = (pts - matched).square().sum(-1)
+            forward = (near * m).sum(1) / m.sum(1).clamp_min(1.0)
+            matched_t = torch.gather(pts, 1, to_target[..., None].expand(-1, -1, 3))
+            backward = (model_pts - matched_t).square().sum(-1)
+            present = mask.any(1).to(vertices.dtype)
+            total = total + present * (forward + backward.mean(1))
+            count = count + present
+            one_way = one_way + ((near.detach() + 1e-12).sqrt() * m).sum(1)
+            n_points = n_points + m.sum(1)
+        return total / count.clamp_min(1.0), one_way / n_points.clamp_min(1.0)
+
+
+def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor
+           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weighted least-squares rotation and translation with ``target ≈ R source + t``.
+
+    Parameters
+    ----------
+    source, target : (G, K, 3)
+    weights : (G, K) non-negative
+
+    Returns
+    -------
+    R : (G, 3, 3), t : (G, 3)
+    """
+    w = weights[..., None] / weights.sum(1)[:, None, None].clamp_min(1e-9)
+    mu_s, mu_t = (w * source).sum(1), (w * target).sum(1)
+    cov = ((target - mu_t[:, None]) * w).transpose(1, 2) @ (source - mu_s[:, None])
+    u, _, vt = torch.linalg.svd(cov)
+    d = torch.sign(torch.linalg.det(u @ vt))
+    fix = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+    rot = u @ fix @ vt
+    return rot, mu_t - (rot @ mu_s[..., None])[..., 0]
+
+
+def _random_rotations(n: int, max_angle: float, gen: torch.Generator) -> torch.Tensor:
+    axis = torch.randn(n, 3, generator=gen)
+    axis = axis / axis.norm(dim=1, keepdim=True).clamp_min(1e-9)
+    angle = max_angle * torch.rand(n, 1, generator=gen)
+    return axis_angle_to_matrix(axis * angle)
+
+
+def initial_parameters(hand: HandModel, targets: PartTargets, num_inits: int, perturb_rad: float,
+                       seed: int) -> HandParameters:
+    """Batched initialisations (G * num_inits, grasp-major) from the part centroids."""
+    g = targets.points[0].shape[0]
+    pose = hand.hands_mean.detach().reshape(1, 45).float()
+    with torch.no_grad():
+        rest = hand(hand_pose=pose)
+    rest_v = rest.vertices[0]
+    root = rest.joints16[0, 0]
+    rest_cent = torch.stack([rest_v[idx].mean(0) if len(idx) else torch.zeros(3)
+                             for idx in targets.vertex_index])
+    tgt_cent, present = targets.centroids()
+    weights = present.float() * torch.tensor([3.0, 1, 1, 1, 1, 1])  # the palm is the anchor
+    rot, t = kabsch(rest_cent.expand(g, -1, -1), tgt_cent, weights)
+    # Fewer than three parts: no reliable rotation, keep the identity and match centroids.
+    few = present.sum(1) < 3
+    if bool(few.any()):
+        rot[few] = torch.eye(3)
+        mean_t = (tgt_cent * present[..., None]).sum(1) / present.sum(1, keepdim=True).clamp_min(1)
+        mean_r = (rest_cent[None] * present[..., None]).sum(1) / present.sum(1, keepdim=True).clamp_min(1)
+        t[few] = (mean_t - mean_r)[few]
+    gen = torch.Generator().manual_seed(int(seed))
+    rot = rot.repeat_interleave(num_inits, 0)
+    t = t.repeat_interleave(num_inits, 0)
+    centre = tgt_cent[:, 0].repeat_interleave(num_inits, 0)  # rotate about the palm centroid
+    perturb = _random_rotations(len(rot), perturb_rad, gen)
+    perturb[::num_inits] = torch.eye(3)
+    new_rot = perturb @ rot
+    # x -> P (R x + t - c) + c
+    new_t = (perturb @ (t - centre)[..., None])[..., 0] + centre
+    # The hand rotates about its root joint: x = R (x_rest - j0) + j0 + transl.
+    transl = new_t + (new_rot @ root[:, None])[..., 0] - root
+    b = len(rot)
+    return HandParameters(global_orient=matrix_to_axis_angle(new_rot).float().contiguous(),
+                          hand_pose=pose.repeat(b, 1).contiguous(),
+                          betas=torch.zeros(b, hand.shapedirs.shape[-1]),
+                          transl=transl.float().contiguous())
+
+
+def _cosine(steps: int) -> Callable[[int], float]:
+    return lambda step: 0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * step / max(steps, 1)))
+
+
+def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
+             config: FitConfig | None = None, seed: int = 0) -> FitOutput:
+    """Fit the hand model to part-labelled surface points, several grasps at once.
+
+    Parameters
+    ----------
+    hand : HandModel
+    points : list of G arrays (N_g, 3), metres
+        Predicted (or sampled) hand-surface points of each grasp.
+    parts : list of G arrays (N_g,) int
+        Part label of each point (0 palm .. 5 little; other values ignored).
+    config : FitConfig, optional
+    seed : int
+        Seeds the point subsets and the initialisations (same seed, same fit).
+
+    Returns
+    -------
+    FitOutput
+        The kept fit of each grasp.
+    """
+    cfg = config or FitConfig()
+    rng = np.random.default_rng(seed)
+    sub_points, sub_parts = [], []
+    for x, lab in zip(points, parts, strict=True):
+        x, lab = np.asarray(x, np.float32), np.asarray(lab, np.int64)
+        if len(x) > cfg.num_points:
+            keep = rng.choice(len(x), cfg.num_points, replace=False)
+            x, lab = x[keep], lab[keep]
+        sub_points.append(x)
+        sub_parts.append(lab)
+    targets = PartTargets(sub_points, sub_parts, np.asarray(hand.vertex_parts))
+    inits = max(1, int(cfg.num_inits))
+    batch_targets = targets.repeat(inits)
+    params = initial_parameters(hand, targets, inits, math.radians(cfg.perturb_deg), seed)
+    axes = torch.as_tensor(hand.joint_axes, dtype=torch.float32) if hand.joint_axes is not None else None
+    limits = (torch.as_tensor(hand.joint_limits, dtype=torch.float32)
+              if hand.joint_limits is not None else None)
+    mean = hand.hands_mean.detach().float()
+    comps = hand.hands_components.detach().float()
+
+    calls = [0]
+
+    def chamfer_cm2(p: HandParameters) -> torch.Tensor:
+        verts = hand(p.global_orient, p.hand_pose, p.betas, p.transl).vertices
+        refresh = calls[0] % cfg.match_every == 0
+        calls[0] += 1
+        return batch_targets.chamfer(verts, refresh)[0] * CM2_PER_M2
+
+    def full_energy(p: HandParameters) -> torch.Tensor:
+        e = chamfer_cm2(p) + cfg.pose_weight * pose_prior(p.hand_pose, mean, comps)
+        e = e + cfg.shape_weight * shape_prior(p.betas)
+        if axes is not None and limits is not None:
+            e = e + cfg.joint_limit_weight * joint_limit_penalty(p.hand_pose, axes, limits)
+        return e
+
+    params.frozen = {"hand_pose", "betas"}
+    optimise(params, chamfer_cm2, cfg.rigid_steps,
+             lr={"global_orient": 0.04, "transl": 0.004}, schedule=_cosine(cfg.rigid_steps))
+    params.frozen = set()
+    optimise(params, full_energy, cfg.full_steps,
+             lr={"global_orient": 0.02, "transl": 0.002, "hand_pose": 0.03, "betas": 0.05},
+             schedule=_cosine(cfg.full_steps))
+    with torch.no_grad():
+        out = hand(params.global_orient, params.hand_pose, params.betas, params.transl)
+        chamfer, one_way = batch_targets.chamfer(out.vertices)
+    g = len(points)
+    best = chamfer.reshape(g, inits).argmin(1) + torch.arange(g) * inits
+    return FitOutput(params=params.select(best), vertices=out.vertices[best],
+                     joints=out.joints[best], chamfer_m2=chamfer[best], fit_error_m=one_way[best])

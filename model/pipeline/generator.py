@@ -1,0 +1,336 @@
+"""``Generator``: object point cloud -> diverse grasps (GF mesh, fitted hand, metrics).
+
+Pipeline per call (all grasps of a call share the object stages):
+
+1. ``encode``: centre the cloud (``object_centre``), subsample it to the encoder's point
+   count (seeded), scale to the GF frame, object code; one latent per grasp, grasp ``k``
+   drawn with seed ``seed + k`` so any grasp is reproducible alone.
+2. ``decode_mesh``: adaptive two-stage meshing of each latent's hand SDF in a box around
+   the object (bf16 autocast, 4k-point chunks); part labels at the mesh vertices.
+3. ``fit``: per-part Chamfer fit of the hand model, all grasps and initialisations batched.
+4. ``refine`` (optional): penetration + contact refinement against the cloud's SDF
+   (:mod:`model.pipeline.refine`).
+5. ``metrics``: contact, penetration depth, intersection volume against the object mesh
+   (the caller's, or the surface reconstructed from the cloud).
+
+Everything returned is in the caller's frame, metres.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from model.geometry.frames import GF_SCALE
+from model.hand import HandModel, load_hand_model
+from model.pipeline.field import LatentField, extract_hand_mesh, meshing_bounds, vertex_parts
+from model.pipeline.fitting import FitConfig, fit_hand
+from model.pipeline.refine import CloudSDF, RefineConfig, estimate_normals, orient_normals, refine_hands
+from model.pipeline.results import FittedHand, GenerationResult, Grasp, HandParams
+
+MIN_HAND_VERTICES = 50
+
+
+@dataclass
+class GeneratorConfig:
+    """Inference settings.
+
+    Attributes
+    ----------
+    resolution : grid points per axis of each meshing stage (paper: 128)
+    initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
+    mode : "adaptive" (ours) or "dense" (the paper's two 128³ grids)
+    bf16 : bfloat16 autocast for the decoder
+    chunk_size : points per decoder call
+    lipschitz : assumed gradient bound of the hand SDF for adaptive meshing
+    fit, refine : stage settings
+    metrics : compute per-grasp metrics
+    """
+
+    resolution: int = 128
+    initial_resolution: int = 32
+    mode: str = "adaptive"
+    bf16: bool = True
+    chunk_size: int = 4096
+    lipschitz: float = 1.0
+    fit: FitConfig = field(default_factory=FitConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    metrics: bool = True
+
+
+@dataclass
+class _Decoded:
+    seed: int
+    vertices_m: NDArray[np.float32]  # object-centric metres
+    faces: NDArray[np.int32]
+    parts: NDArray[np.int64]
+    num_queries: int  # meshing queries
+    part_queries: int  # part-head queries at the mesh vertices
+    mesh_seconds: float
+
+
+@dataclass
+class RunOutput:
+    """:meth:`Generator.run`: the result plus the fitted hands before refinement.
+
+    Attributes
+    ----------
+    result : GenerationResult
+    fitted_vertices : (G, V, 3) metres, caller's frame (same order as ``result.grasps``)
+    fitted_joints : (G, 21, 3) metres, caller's frame
+    """
+
+    result: GenerationResult
+    fitted_vertices: NDArray[np.float64]
+    fitted_joints: NDArray[np.float64]
+
+
+class Generator:
+    """Grasp synthesis from a GF-VAE checkpoint.
+
+    Parameters
+    ----------
+    net : GraspingFieldVAE (eval mode)
+    metadata : checkpoint metadata record
+    hand : HandModel, optional (default: the bundled open hand)
+    config : GeneratorConfig, optional
+    """
+
+    def __init__(self, net: torch.nn.Module, metadata: dict[str, Any] | None = None,
+                 hand: HandModel | None = None, config: GeneratorConfig | None = None) -> None:
+        self.net = net.eval()
+        self.metadata = dict(metadata or {})
+        self.hand = hand or load_hand_model()
+        self.config = config or GeneratorConfig()
+        data_cfg = (self.metadata.get("config") or {}).get("data", {})
+        self.num_object_points = int(data_cfg.get("object_points", 1024))
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, hand: HandModel | None = None,
+                        config: GeneratorConfig | None = None) -> Generator:
+        """Load a GF-VAE checkpoint (safetensors, never unpickled)."""
+        from model.checkpoint import load_checkpoint
+
+        loaded = load_checkpoint(path)
+        if not hasattr(loaded.model, "decode") or not hasattr(loaded.model, "sample_latent"):
+            raise ValueError(f"{path}: not a grasping-field checkpoint")
+        gen = cls(loaded.model, loaded.metadata, hand, config)
+        gen.checkpoint_path = str(path)
+        return gen
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """Name, version, task, hand model, config summary and evaluation table."""
+        meta = self.metadata
+        cfg = meta.get("config") or {}
+        model_cfg = cfg.get("model", {})
+        return {
+            "name": Path(getattr(self, "checkpoint_path", "graspfield")).stem,
+            "version": meta.get("code_version", "unknown"),
+            "task": "grasp_synthesis",
+            "hand_model": {"name": (meta.get("hand_model") or {}).get("name", self.hand.name),
+                           "sha256": (meta.get("hand_model") or {}).get("sha256")},
+            "config": {"object_dim": model_cfg.get("object_dim"),
+                       "hand_latent_dim": model_cfg.get("hand_latent_dim"),
+                       "decoder_width": (model_cfg.get("decoder") or {}).get("width"),
+                       "object_points": self.num_object_points,
+                       "training_steps": meta.get("training_steps"),
+                       "mode": self.config.mode, "resolution": self.config.resolution,
+                       "bf16": self.config.bf16},
+            "evaluation": meta.get("evaluation", {}),
+        }
+
+    # ------------------------------------------------------------------ stages
+    def prepare_object(self, object_points: ArrayLike, seed: int
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], torch.Tensor]:
+        """Centre and subsample the cloud; returns centre, centred cloud (m), encoder input."""
+        pts = np.asarray(object_points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 16:
+            raise ValueError(f"object_points must be (N >= 16, 3), got {pts.shape}")
+        if not np.isfinite(pts).all():
+            raise ValueError("object_points contains NaN or infinite values")
+        centre = pts.mean(0)  # the surface-point centroid, as in the training data
+        centred = pts - centre
+        rng = np.random.default_rng(seed)
+        n = self.num_object_points
+        idx = rng.choice(len(centred), n, replace=len(centred) < n)
+        enc = torch.as_tensor(centred[idx] * GF_SCALE, dtype=torch.float32)[None]
+        return centre, centred, enc
+
+    def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
+                     mode: str | None = None) -> _Decoded:
+        """Mesh one latent's hand surface (object-centric metres) with part labels."""
+        cfg = self.config
+        lf = LatentField(self.net, latent, cfg.chunk_size, cfg.bf16)
+        mesh = extract_hand_mesh(lf, bounds, mode=mode or cfg.mode,  # type: ignore[arg-type]
+                                 resolution=cfg.resolution,
+                                 initial_resolution=cfg.initial_resolution,
+                                 lipschitz=cfg.lipschitz)
+        parts = vertex_parts(lf, mesh.vertices)
+        return _Decoded(seed, (mesh.vertices / GF_SCALE).astype(np.float32), mesh.faces, parts,
+                        mesh.num_queries, lf.num_queries - mesh.num_queries,
+                        float(mesh.timings["total"]))
+
+    def object_sdf(self, centred_points: NDArray[np.float64], latent: torch.Tensor) -> CloudSDF:
+        """The refinement's object SDF: cloud distances signed by the network (see refine)."""
+        lf = LatentField(self.net, latent, self.config.chunk_size, self.config.bf16)
+
+        def network_sdf_m(x: NDArray[np.float64]) -> NDArray[np.float32]:
+            return lf.evaluate(np.asarray(x) * GF_SCALE).object_sdf / GF_SCALE
+
+        normals = orient_normals(centred_points, estimate_normals(centred_points), network_sdf_m)
+        return CloudSDF(centred_points, normals)
+
+    # ------------------------------------------------------------------ API
+    def generate(self, object_points: ArrayLike, num_grasps: int = 8, seed: int = 0,
+                 refine: bool = True, object_mesh: tuple[ArrayLike, ArrayLike] | None = None,
+                 ) -> GenerationResult:
+        """Sample grasps for one object.
+
+        Parameters
+        ----------
+        object_points : (N, 3) float, metres, caller's frame
+            Object surface samples (N >= 16; subsampled to the encoder's count).
+        num_grasps : int
+            Number of latent draws; grasp ``k`` uses seed ``seed + k``.
+        seed : int
+        refine : bool
+            Run the refinement; metrics are reported before and after.
+        object_mesh : ((V, 3), (F, 3)), optional
+            The object's mesh in the caller's frame (metres) for the metrics; without it
+            the metrics use the surface reconstructed from the cloud.
+
+        Returns
+        -------
+        GenerationResult
+            Grasps in the caller's frame; ``timings`` per stage in seconds.
+        """
+        return self.run(object_points, num_grasps, seed, refine, object_mesh).result
+
+    def run(self, object_points: ArrayLike, num_grasps: int = 8, seed: int = 0,
+            refine: bool = True, object_mesh: tuple[ArrayLike, ArrayLike] | None = None,
+            ) -> RunOutput:
+        """:meth:`generate`, also returning the fitted hands before refinement (for eval)."""
+        from model.pipeline.evaluation import grasp_metrics
+
+        if num_grasps < 1:
+            raise ValueError(f"num_grasps must be >= 1, got {num_grasps}")
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        centre, centred, enc = self.prepare_object(object_points, seed)
+        with torch.no_grad():
+            code = self.net.encode_object(enc)
+            latents = torch.cat([self.net.sample_latent(code, 1, seed + k)
+                                 for k in range(num_grasps)])
+        timings["encode"] = time.perf_counter() - t0
+
+        t = time.perf_counter()
+        bounds = meshing_bounds(centred * GF_SCALE)
+        decoded, failed, queries = [], 0, 0
+        for k in range(num_grasps):
+            d = self.decode_grasp(latents[k], bounds, seed + k)
+            queries += d.num_queries + d.part_queries
+            parts_seen = len(np.unique(d.parts))
+            if len(d.vertices_m) < MIN_HAND_VERTICES or parts_seen < 1:
+                failed += 1
+                continue
+            decoded.append(d)
+        timings["decode_mesh"] = time.perf_counter() - t
+        timings["num_queries"] = float(queries)
+
+        grasps: list[Grasp] = []
+        unrefined = np.zeros((0, self.hand.num_vertices, 3))
+        unrefined_joints = np.zeros((0, 21, 3))
+        if decoded:
+            t = time.perf_counter()
+            # One fit per grasp (its initialisations batched) with the grasp's own seed, so
+            # a grasp is reproducible alone, bit for bit, whatever else was drawn with it.
+            fits = [fit_hand(self.hand, [d.vertices_m], [d.parts], self.config.fit, seed=d.seed)
+                    for d in decoded]
+            timings["fit"] = time.perf_counter() - t
+            fit_vertices = torch.cat([f.vertices for f in fits])
+            fit_errors = [float(f.fit_error_m[0]) for f in fits]
+            params_list = [f.params for f in fits]
+            vertices = fit_vertices
+            joints = torch.cat([f.joints for f in fits])
+            unrefined = fit_vertices.numpy().astype(np.float64) + centre
+            unrefined_joints = joints.numpy().astype(np.float64) + centre
+            obj_sdf = None
+            # The object's own latent: the prior mean hand code with the object code, so the
+            # object SDF does not depend on which grasps were drawn.
+            object_latent = latents[0].clone()
+            object_latent[: int(self.net.hand_latent_dim)] = 0.0
+            if refine:
+                t = time.perf_counter()
+                obj_sdf = self.object_sdf(centred, object_latent)
+                params_list = [refine_hands(self.hand, p, obj_sdf, self.config.refine)[0]
+                               for p in params_list]
+                with torch.no_grad():
+                    outs = [self.hand(p.global_orient, p.hand_pose, p.betas, p.transl)
+                            for p in params_list]
+                vertices = torch.cat([o.vertices for o in outs])
+                joints = torch.cat([o.joints for o in outs])
+                timings["refine"] = time.perf_counter() - t
+            t = time.perf_counter()
+            if self.config.metrics:
+                if object_mesh is not None:
+                    obj_v = np.asarray(object_mesh[0], np.float64) - centre
+                    obj_f = np.asarray(object_mesh[1], np.int64)
+                else:
+                    obj_sdf = obj_sdf or self.object_sdf(centred, object_latent)
+                    obj_v, obj_f = obj_sdf.surface_mesh()
+            for i, d in enumerate(decoded):
+                hand_v = vertices[i].numpy().astype(np.float64)
+                metrics = before = None
+                if self.config.metrics and len(obj_f):
+                    metrics = grasp_metrics(hand_v, self.hand.faces, self.hand.vertex_parts,
+                                            obj_v, obj_f)
+                    if refine:
+                        before = grasp_metrics(fit_vertices[i].numpy(), self.hand.faces,
+                                               self.hand.vertex_parts, obj_v, obj_f)
+                    else:
+                        before = metrics
+                grasps.append(self._to_caller(d, params_list[i], hand_v, joints[i].numpy(),
+                                              fit_errors[i], centre, metrics, before))
+            timings["metrics"] = time.perf_counter() - t
+        timings["total"] = time.perf_counter() - t0
+        info = self.info
+        result = GenerationResult(grasps=grasps, timings=timings,
+                                  model={"name": str(info["name"]), "version": str(info["version"]),
+                                         "task": "grasp_synthesis",
+                                         "hand_model": self.hand.name},
+                                  object_centre=centre, failed=failed)
+        return RunOutput(result, unrefined, unrefined_joints)
+
+    def _to_caller(self, d: _Decoded, params: Any, hand_v: NDArray, joints: NDArray,
+                   fit_error: float, centre: NDArray, metrics: Any, before: Any) -> Grasp:
+        # Only the translation changes between the object-centric and the caller's frame.
+        hp = HandParams(global_orient=params.global_orient[0].numpy().astype(np.float64),
+                        hand_pose=params.hand_pose[0].numpy().astype(np.float64),
+                        betas=params.betas[0].numpy().astype(np.float64),
+                        transl=params.transl[0].numpy().astype(np.float64) + centre)
+        hand = FittedHand(params=hp, vertices=hand_v + centre, faces=np.asarray(self.hand.faces),
+                          joints=joints.astype(np.float64) + centre, fit_error_m=fit_error)
+        return Grasp(seed=d.seed, gf_hand_vertices=d.vertices_m.astype(np.float64) + centre,
+                     gf_hand_faces=d.faces, gf_hand_parts=d.parts, hand=hand, metrics=metrics,
+                     metrics_before_refine=before)
+
+
+def default_checkpoint() -> Path:
+    """The bundled checkpoint (``model/checkpoints/gf-grasp-v1.safetensors``).
+
+    Raises
+    ------
+    FileNotFoundError
+        When it is not bundled yet (pass a checkpoint path instead).
+    """
+    path = Path(__file__).resolve().parents[1] / "checkpoints" / "gf-grasp-v1.safetensors"
+    if not path.is_file():
+        raise FileNotFoundError(f"no bundled checkpoint at {path}; pass --checkpoint")
+    return path

@@ -1,0 +1,239 @@
+"""Test-time refinement of a fitted hand against the object (beyond the paper).
+
+In the spirit of GraspTTA's test-time adaptation, but using only what the caller gave
+us: the object point cloud and the network's own object field.
+
+Object SDF (why this choice)
+----------------------------
+The penetration and contact terms need a signed distance to the object that is metric,
+differentiable and valid a few centimetres away from the surface. The network's object
+SDF is clamped at δ = 1 cm in training (no signal beyond it) and costs a decoder call
+per hand vertex per step; the raw cloud gives exact, metric *unsigned* distances but no
+inside/outside. So: magnitude from the cloud, sign from the network. Normals are
+estimated by local PCA (12 neighbours) and each is oriented by evaluating the network's
+object SDF 5 mm either side of its point (2 queries per cloud point, once per object);
+where the network is not decisive the normal points away from the cloud centre. The
+signed distance ``sign((x - p)·n) |x - p|`` (k = 4 nearest points, majority sign) is
+sampled once per object on a grid (:class:`model.geometry.sdf.SDFGrid`, trilinear,
+differentiable), so each refinement step costs one grid lookup. Marching cubes on that
+grid also gives an object surface for metrics when the caller has no mesh.
+
+Energy (per grasp, cm² scale): penetration of hand vertices, contact attraction of the
+fingertip and palm pads that are already within ``contact_reach_m`` of the surface,
+joint limits, pose prior, and a proximity term to the fit; bounded Adam steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from model.geometry.sdf import SDFGrid
+from model.hand import HandModel
+from model.pipeline.energy import (
+    HandParameters,
+    contact_attraction,
+    joint_limit_penalty,
+    optimise,
+    penetration_energy,
+    pose_prior,
+)
+
+CM2_PER_M2 = 1.0e4
+
+
+@dataclass
+class RefineConfig:
+    """Settings of :func:`refine_hands`.
+
+    Attributes
+    ----------
+    steps : Adam steps
+    contact_reach_m : a pad whose closest vertex is nearer than this (metres) is attracted
+    contact_temperature_m : soft-min temperature of the pads' distance; the soft-min sits
+        about ``T ln k`` below the true minimum of a k-vertex pad, so a small T is needed
+        for the pads to reach the surface (2 mm leaves them ~3 mm off)
+    penetration_weight, contact_weight, proximity_weight, pose_weight, joint_limit_weight
+        Weights; penetration, contact and proximity are in cm².
+    """
+
+    steps: int = 60
+    contact_reach_m: float = 0.02
+    contact_temperature_m: float = 0.0005
+    penetration_weight: float = 30.0
+    contact_weight: float = 3.0
+    proximity_weight: float = 0.3
+    pose_weight: float = 1.0e-3
+    joint_limit_weight: float = 1.0
+
+
+class CloudSDF:
+    """Signed distance to an object given as a point cloud, sampled on a grid (metres).
+
+    Parameters
+    ----------
+    points : (N, 3) metres, the object surface samples
+    normals : (N, 3) unit outward normals (oriented)
+    resolution : grid samples along the longest side
+    padding_m : margin around the cloud's box, metres
+    """
+
+    def __init__(self, points: ArrayLike, normals: ArrayLike, resolution: int = 56,
+                 padding_m: float = 0.04) -> None:
+        from scipy.spatial import cKDTree
+
+        self.points = np.asarray(points, np.float64)
+        self.normals = np.asarray(normals, np.float64)
+        lo = self.points.min(0) - padding_m
+        hi = self.points.max(0) + padding_m
+        spacing = float((hi - lo).max()) / (resolution - 1)
+        shape = np.maximum(np.ceil((hi - lo) / spacing).astype(int) + 1, 2)
+        axes = [lo[d] + spacing * np.arange(shape[d]) for d in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        values = self._signed_distance(cKDTree(self.points), grid)
+        self.grid = SDFGrid(torch.as_tensor(values.reshape(tuple(shape)), dtype=torch.float32),
+                            torch.as_tensor(lo, dtype=torch.float32), spacing)
+
+    def _signed_distance(self, tree: object, x: NDArray[np.float64], k: int = 4
+                         ) -> NDArray[np.float64]:
+        dist, idx = tree.query(x, k=k)  # type: ignore[attr-defined]
+        side = np.einsum("nkd,nkd->nk", x[:, None, :] - self.points[idx], self.normals[idx])
+        sign = np.where(np.sign(side).sum(1) < 0, -1.0, 1.0)
+        return sign * dist[:, 0]
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3) metres -> (B, N) signed distance, metres (differentiable)."""
+        return self.grid(points)
+
+    def surface_mesh(self) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
+        """Zero level set of the grid (marching cubes): an object mesh for metrics, metres."""
+        from skimage.measure import marching_cubes
+
+        from model.geometry.meshing import largest_component
+
+        values = self.grid.values.numpy()
+        if not (values < 0).any():
+            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
+        verts, faces, _, _ = marching_cubes(values, 0.0, spacing=(self.grid.spacing,) * 3,
+                                            gradient_direction="descent")
+        verts = verts + self.grid.origin.numpy()
+        verts, faces = largest_component(verts, faces)
+        return verts.astype(np.float32), faces.astype(np.int32)
+
+
+def estimate_normals(points: ArrayLike, k: int = 12) -> NDArray[np.float64]:
+    """Unoriented unit normals (N, 3) by PCA of each point's ``k`` nearest neighbours."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, np.float64)
+    k = min(k, len(pts))
+    _, idx = cKDTree(pts).query(pts, k=k)
+    nbrs = pts[idx] - pts[idx].mean(1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nbrs, nbrs)
+    _, vecs = np.linalg.eigh(cov)
+    return vecs[:, :, 0]
+
+
+def orient_normals(points: ArrayLike, normals: ArrayLike,
+                   object_sdf: object | None = None, offset_m: float = 0.005
+                   ) -> NDArray[np.float64]:
+    """Flip normals to point outward.
+
+    Parameters
+    ----------
+    points, normals : (N, 3), metres / unit
+    object_sdf : callable, optional
+        ``(M, 3) metres -> (M,) signed distance`` (e.g. the network's object SDF); the
+        normal is flipped when the field is lower ``offset_m`` along it than against it.
+        Where the difference is under a tenth of ``offset_m`` (or without a field) the
+        normal points away from the cloud centre.
+    """
+    pts = np.asarray(points, np.float64)
+    nrm = np.asarray(normals, np.float64).copy()
+    outward = pts - pts.mean(0)
+    sign = np.where((outward * nrm).sum(1) < 0, -1.0, 1.0)
+    if object_sdf is not None:
+        both = np.concatenate([pts + offset_m * nrm, pts - offset_m * nrm])
+        values = np.asarray(object_sdf(both), np.float64)  # type: ignore[operator]
+        diff = values[: len(pts)] - values[len(pts):]
+        decisive = np.abs(diff) > 0.1 * offset_m
+        sign = np.where(decisive, np.sign(diff), sign)
+    return nrm * sign[:, None]
+
+
+def contact_zones(hand: HandModel, pad_radius_m: float = 0.015) -> list[torch.Tensor]:
+    """Vertex sets of the five fingertip pads and the palm pad, (k,) int64 each.
+
+    A fingertip pad: vertices of that finger within ``pad_radius_m`` of its tip vertex
+    (rest hand). The palm pad: palm vertices on the palm side (rest frame −y, the back of
+    the hand is +y) in the half nearer the fingers.
+    """
+    with torch.no_grad():
+        rest = hand().vertices[0].numpy()
+    parts = np.asarray(hand.vertex_parts)
+    zones = []
+    for finger, tip in zip(range(1, 6), hand.tip_vertex_ids, strict=True):
+        near = np.linalg.norm(rest - rest[int(tip)], axis=1) < pad_radius_m
+        zones.append(torch.as_tensor(np.flatnonzero(near & (parts == finger))))
+    palm = parts == 0
+    y_mid = np.median(rest[palm, 1])
+    x_mid = np.median(rest[palm, 0])
+    zones.append(torch.as_tensor(np.flatnonzero(palm & (rest[:, 1] < y_mid) & (rest[:, 0] > x_mid))))
+    return [z for z in zones if len(z)]
+
+
+def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
+                 config: RefineConfig | None = None) -> tuple[HandParameters, torch.Tensor]:
+    """Refine a batch of fitted hands against one object SDF.
+
+    Parameters
+    ----------
+    hand : HandModel
+    params : HandParameters, (B, ·), metres, the object's frame
+    object_sdf : callable ``(B, N, 3) metres -> (B, N) metres`` (e.g. :class:`CloudSDF`)
+    config : RefineConfig, optional
+
+    Returns
+    -------
+    params : HandParameters, refined (B, ·)
+    energy : (B,) final energy
+    """
+    cfg = config or RefineConfig()
+    start = params.detach()
+    work = params.detach()
+    with torch.no_grad():
+        fit_vertices = hand(start.global_orient, start.hand_pose, start.betas,
+                            start.transl).vertices
+        sdf0 = object_sdf(fit_vertices)  # type: ignore[operator]
+    zones = contact_zones(hand)
+    # Only pads already near the surface are pulled: the fit decides which fingers grasp.
+    active = torch.stack([sdf0[:, z].abs().min(1).values < cfg.contact_reach_m for z in zones],
+                         1).float()
+    axes = torch.as_tensor(hand.joint_axes, dtype=torch.float32) if hand.joint_axes is not None else None
+    limits = (torch.as_tensor(hand.joint_limits, dtype=torch.float32)
+              if hand.joint_limits is not None else None)
+    mean = hand.hands_mean.detach().float()
+    comps = hand.hands_components.detach().float()
+
+    def energy(p: HandParameters) -> torch.Tensor:
+        verts = hand(p.global_orient, p.hand_pose, p.betas, p.transl).vertices
+        sdf = object_sdf(verts)  # type: ignore[operator]
+        e = cfg.penetration_weight * CM2_PER_M2 * penetration_energy(sdf) / math.sqrt(sdf.shape[1])
+        contact = torch.stack([contact_attraction(sdf, [z], temperature=cfg.contact_temperature_m)
+                               for z in zones], 1)
+        e = e + cfg.contact_weight * CM2_PER_M2 * (contact * active).sum(1)
+        e = e + cfg.proximity_weight * CM2_PER_M2 * (verts - fit_vertices).square().sum(-1).mean(1)
+        e = e + cfg.pose_weight * pose_prior(p.hand_pose, mean, comps)
+        if axes is not None and limits is not None:
+            e = e + cfg.joint_limit_weight * joint_limit_penalty(p.hand_pose, axes, limits)
+        return e
+
+    work.frozen = {"betas"}
+    final = optimise(work, energy, cfg.steps,
+                     lr={"global_orient": 0.01, "transl": 0.001, "hand_pose": 0.02},
+                     schedule=lambda step: 1.0 - 0.8 * step / max(cfg.steps, 1))
+    return work, final

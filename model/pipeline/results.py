@@ -1,0 +1,122 @@
+"""Result types shared by the pipeline (``Generator``, ``Reconstructor``) and the service.
+
+Every array is numpy, in the **caller's frame and metres** unless a field says
+otherwise; the service converts to the caller's units at the edge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class HandParams:
+    """MANO-style hand parameters (full axis-angle pose, ``flat_hand_mean=True``).
+
+    Attributes
+    ----------
+    global_orient : (3,) axis-angle, radians
+    hand_pose : (45,) axis-angle of the 15 finger joints, radians
+    betas : (10,) shape coefficients
+    transl : (3,) metres
+    """
+
+    global_orient: np.ndarray
+    hand_pose: np.ndarray
+    betas: np.ndarray
+    transl: np.ndarray
+
+    def as_dict(self) -> dict[str, list[float]]:
+        return {k: np.asarray(getattr(self, k), dtype=float).tolist()
+                for k in ("global_orient", "hand_pose", "betas", "transl")}
+
+
+@dataclass
+class FittedHand:
+    """A hand model fitted to a predicted surface.
+
+    Attributes
+    ----------
+    params : HandParams
+    vertices : (V, 3) metres
+    faces : (F, 3) int
+    joints : (21, 3) metres, OpenPose order (``model.hand.KEYPOINT_NAMES``)
+    fit_error_m : mean per-part Chamfer distance (one way, metres) at the end of the fit
+    """
+
+    params: HandParams
+    vertices: np.ndarray
+    faces: np.ndarray
+    joints: np.ndarray
+    fit_error_m: float = float("nan")
+
+
+@dataclass
+class GraspMetrics:
+    """Physical plausibility of one grasp against the object (paper units).
+
+    Attributes
+    ----------
+    in_contact : hand touches or penetrates the object
+    per_finger : part name -> in contact (palm, thumb, index, middle, ring, little)
+    fingers_in_contact : number of the five fingers in contact
+    penetration_depth_cm : max depth of hand surface inside the object
+    intersection_volume_cm3 : solid-voxel intersection (0.5 cm voxels)
+    """
+
+    in_contact: bool
+    per_finger: dict[str, bool]
+    fingers_in_contact: int
+    penetration_depth_cm: float
+    intersection_volume_cm3: float
+
+    def as_dict(self) -> dict[str, object]:
+        return {"in_contact": self.in_contact, "per_finger": self.per_finger,
+                "fingers_in_contact": self.fingers_in_contact,
+                "penetration_depth_cm": self.penetration_depth_cm,
+                "intersection_volume_cm3": self.intersection_volume_cm3}
+
+
+@dataclass
+class Grasp:
+    """One generated grasp.
+
+    Attributes
+    ----------
+    seed : the seed that reproduces this grasp alone
+    gf_hand_vertices, gf_hand_faces : hand mesh extracted from the field (metres)
+    gf_hand_parts : (V_gf,) int part label per GF-mesh vertex (0 palm .. 5 little)
+    hand : the fitted (and, if requested, refined) hand model
+    metrics : metrics of ``hand`` against the object; ``metrics_before_refine`` of the fit
+    """
+
+    seed: int
+    gf_hand_vertices: np.ndarray
+    gf_hand_faces: np.ndarray
+    gf_hand_parts: np.ndarray
+    hand: FittedHand
+    metrics: GraspMetrics | None = None
+    metrics_before_refine: GraspMetrics | None = None
+
+
+@dataclass
+class GenerationResult:
+    """Output of ``Generator.generate``.
+
+    Attributes
+    ----------
+    grasps : one entry per requested grasp (a failed decode is dropped and counted)
+    timings : stage name -> seconds (``encode``, ``decode_mesh``, ``fit``, ``refine``,
+        ``metrics``, ``total``)
+    model : name, version and hand model of the checkpoint used
+    object_centre : (3,) metres, the centre the object was moved from (caller frame)
+    failed : number of draws that produced no usable hand surface
+    """
+
+    grasps: list[Grasp]
+    timings: dict[str, float] = field(default_factory=dict)
+    model: dict[str, str] = field(default_factory=dict)
+    object_centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    failed: int = 0

@@ -1,0 +1,139 @@
+"""A ``GenerationResult`` (metres) -> the caller's units: JSON body or one GLB scene."""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+import numpy as np
+
+from model.geometry.units import from_metres
+from model.hand import KEYPOINT_NAMES
+from model.pipeline.results import GenerationResult, Grasp, GraspMetrics
+from service.io import ObjectInput, ObjectSummary
+from service.schemas import (
+    FittedHandOut,
+    GFHandMesh,
+    GraspOut,
+    GraspResponse,
+    HandModelInfo,
+    Joint,
+    Mesh,
+    MetricsOut,
+    ModelRef,
+    ObjectOut,
+)
+
+GLB_MEDIA_TYPE = "model/gltf-binary"
+
+
+def _length(x: np.ndarray, units: str) -> list[Any]:
+    return np.asarray(from_metres(np.asarray(x, dtype=np.float64), units)).tolist()
+
+
+def _metrics(metrics: GraspMetrics | None) -> MetricsOut | None:
+    return None if metrics is None else MetricsOut(**metrics.as_dict())
+
+
+def model_ref(info: dict[str, Any]) -> ModelRef:
+    hand = info.get("hand_model") or {}
+    return ModelRef(name=str(info.get("name")), version=_opt_str(info.get("version")),
+                    hand_model=HandModelInfo(name=hand.get("name"), sha256=hand.get("sha256")))
+
+
+def _opt_str(value: Any) -> str | None:
+    return None if value is None else str(value)
+
+
+def grasp_out(index: int, grasp: Grasp, units: str) -> GraspOut:
+    """One grasp in ``units`` (vertices, joints, ``transl``, fit error)."""
+    hand = grasp.hand
+    params = hand.params
+    joints = from_metres(np.asarray(hand.joints, dtype=np.float64), units)
+    fit_error = float(from_metres(float(hand.fit_error_m), units))
+    return GraspOut(
+        index=index,
+        seed=int(grasp.seed),
+        gf_hand=GFHandMesh(vertices=_length(grasp.gf_hand_vertices, units),
+                           faces=np.asarray(grasp.gf_hand_faces, dtype=np.int64).tolist(),
+                           part_labels=np.asarray(grasp.gf_hand_parts, dtype=np.int64).tolist()),
+        hand=FittedHandOut(
+            global_orient=np.asarray(params.global_orient, dtype=float).tolist(),
+            hand_pose=np.asarray(params.hand_pose, dtype=float).ravel().tolist(),
+            betas=np.asarray(params.betas, dtype=float).ravel().tolist(),
+            transl=_length(params.transl, units),
+            vertices=_length(hand.vertices, units),
+            faces=np.asarray(hand.faces, dtype=np.int64).tolist(),
+            joints=[Joint(name=name, position=position.tolist())
+                    for name, position in zip(KEYPOINT_NAMES, joints, strict=True)],
+            fit_error=fit_error if np.isfinite(fit_error) else None),
+        metrics=_metrics(grasp.metrics),
+        metrics_before_refine=_metrics(grasp.metrics_before_refine),
+    )
+
+
+def grasp_response(result: GenerationResult, info: dict[str, Any], units: str, seed: int,
+                   num_grasps: int, obj: ObjectInput, summary: ObjectSummary,
+                   used_points_m: np.ndarray, include_object: bool,
+                   timings: dict[str, float]) -> GraspResponse:
+    """The JSON body (see :class:`service.schemas.GraspResponse`)."""
+    mesh = points = None
+    if include_object:
+        if obj.mesh_vertices is not None and obj.mesh_faces is not None:
+            mesh = Mesh(vertices=obj.mesh_vertices.tolist(), faces=obj.mesh_faces.tolist())
+        else:
+            points = _length(used_points_m, units)
+    return GraspResponse(
+        model=model_ref(info), units=units, seed=seed, num_grasps=num_grasps,
+        failed=int(result.failed),
+        object=ObjectOut(source="mesh" if obj.source == "mesh" else "points",
+                         num_points_received=summary.num_points,
+                         num_points_used=len(used_points_m), centre=summary.centre.tolist(),
+                         largest_extent=summary.extent, mesh=mesh, points=points),
+        grasps=[grasp_out(i, g, units) for i, g in enumerate(result.grasps)],
+        timings_s=timings,
+    )
+
+
+def grasp_glb(response: GraspResponse, obj: ObjectInput, used_points_m: np.ndarray) -> bytes:
+    """One GLB scene: node ``object`` (mesh, else points) and one node ``grasp_<i>`` per
+    grasp (the fitted hand; child ``grasp_<i>_gf_hand`` is the field's hand surface).
+
+    Grasp parameters, joints and metrics are the grasp node's ``extras``; the model, units,
+    seed and timings are the scene's ``extras``. Coordinates are in ``response.units``.
+    """
+    import trimesh
+
+    units = response.units
+    scene = trimesh.Scene()
+    if obj.mesh_vertices is not None and obj.mesh_faces is not None:
+        geometry: Any = trimesh.Trimesh(obj.mesh_vertices, obj.mesh_faces, process=False)
+    else:
+        geometry = trimesh.PointCloud(np.asarray(from_metres(used_points_m, units)))
+    scene.add_geometry(geometry, node_name="object", geom_name="object")
+    for grasp in response.grasps:
+        name = f"grasp_{grasp.index}"
+        hand = grasp.hand
+        extras = {
+            "index": grasp.index, "seed": grasp.seed, "units": units,
+            "global_orient": hand.global_orient, "hand_pose": hand.hand_pose,
+            "betas": hand.betas, "transl": hand.transl, "fit_error": hand.fit_error,
+            "joints": {joint.name: joint.position for joint in hand.joints},
+            "metrics": None if grasp.metrics is None else grasp.metrics.model_dump(),
+        }
+        scene.add_geometry(
+            trimesh.Trimesh(np.asarray(hand.vertices), np.asarray(hand.faces), process=False),
+            node_name=name, geom_name=f"{name}_hand", metadata=extras)
+        gf = grasp.gf_hand
+        scene.add_geometry(
+            trimesh.Trimesh(np.asarray(gf.vertices), np.asarray(gf.faces), process=False),
+            node_name=f"{name}_gf_hand", geom_name=f"{name}_gf_hand", parent_node_name=name,
+            metadata={"part_labels": gf.part_labels})
+    scene.metadata.update({
+        "model": response.model.model_dump(), "units": units, "seed": response.seed,
+        "num_grasps": response.num_grasps, "failed": response.failed,
+        "part_names": response.part_names, "timings_s": response.timings_s,
+    })
+    buffer = io.BytesIO()
+    scene.export(buffer, file_type="glb")
+    return buffer.getvalue()

@@ -1,0 +1,148 @@
+"""The bundled open hand: a closed manifold of human size with clean 90-degree flexion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+trimesh = pytest.importorskip("trimesh")
+
+from scipy.spatial import cKDTree  # noqa: E402
+
+from model.geometry.intersections import self_intersecting_faces  # noqa: E402
+from model.geometry.voxels import voxelize_solid  # noqa: E402
+from model.hand import load_hand_model  # noqa: E402
+from model.hand.build_open_hand import CHAINS  # noqa: E402
+
+# Joint j (1..15) -> part label of its finger.
+JOINT_PART = {a + k: part for a, _, part in CHAINS for k in range(3)}
+CMC = 13
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return load_hand_model(dtype=torch.float64)
+
+
+@pytest.fixture(scope="module")
+def rest(hand):
+    v = hand.v_template.numpy()
+    return v, hand.j_regressor.numpy() @ v
+
+
+def _volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    tri = vertices[faces]
+    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+
+
+@pytest.fixture(scope="module")
+def finger_volumes(hand, rest):
+    """Voxel volume (1 mm) of the rest solid per part, by the part of the nearest vertex (m³)."""
+    v, _ = rest
+    grid = voxelize_solid(v, hand.faces, 0.001)
+    _, nearest = cKDTree(v).query(grid.centres())
+    return np.bincount(hand.vertex_parts[nearest], minlength=6) * grid.pitch**3
+
+
+def test_rest_mesh_is_one_closed_manifold(hand, rest):
+    v, _ = rest
+    mesh = trimesh.Trimesh(v, hand.faces, process=False)
+    assert 700 <= len(v) <= 3000
+    assert mesh.is_watertight
+    assert mesh.is_winding_consistent
+    assert mesh.volume > 0
+    assert len(mesh.split(only_watertight=False)) == 1
+    assert len(self_intersecting_faces(v, hand.faces)) == 0
+
+
+def test_rest_frame_and_sizes(hand, rest):
+    v, joints = rest
+    assert np.linalg.norm(joints[0]) < 0.005  # wrist joint at the origin
+    middle_tip = v[hand.tip_vertex_ids[2]]
+    assert middle_tip[0] == pytest.approx(v[:, 0].max())  # fingers along +x
+    length = np.linalg.norm(middle_tip - joints[0])
+    assert 0.18 <= length <= 0.19
+    assert v[hand.tip_vertex_ids[0], 2] < -0.05  # thumb on -z
+    rows = (hand.vertex_parts != 1) & (v[:, 0] > 0.06) & (v[:, 0] < 0.09)
+    assert 0.08 <= np.ptp(v[rows, 2]) <= 0.09
+
+
+def _section_diameter(hand, v, joints, j0, j1, part):
+    """Mean of the section's width and thickness (m) half-way between joints j0 and j1."""
+    mid = 0.5 * (joints[j0] + joints[j1])
+    bone = (joints[j1] - joints[j0]) / np.linalg.norm(joints[j1] - joints[j0])
+    mesh = trimesh.Trimesh(v, hand.faces, process=False)
+    segments, face_ids = trimesh.intersections.mesh_plane(mesh, bone, mid, return_faces=True)
+    points = segments[hand.face_parts[face_ids] == part].reshape(-1, 3)
+    axes = hand.joint_axes[j0 - 1].astype(np.float64)
+    return 0.5 * (np.ptp(points @ axes[0]) + np.ptp(points @ axes[1]))
+
+
+@pytest.mark.parametrize("chain", range(4), ids=[c[1] for c in CHAINS[:4]])
+def test_finger_thickness_at_mid_proximal_phalanx(hand, rest, chain):
+    v, joints = rest
+    a, _, part = CHAINS[chain]
+    assert 0.015 <= _section_diameter(hand, v, joints, a, a + 1, part) <= 0.020
+
+
+def test_thumb_thickness_at_mid_proximal_phalanx(hand, rest):
+    """The thumb is thicker than the fingers (measured 2.07 cm, human ~2.0-2.3 cm)."""
+    v, joints = rest
+    assert 0.018 <= _section_diameter(hand, v, joints, 14, 15, 1) <= 0.024
+
+
+def test_every_vertex_and_face_has_a_part(hand, rest):
+    v, _ = rest
+    assert hand.vertex_parts.shape == (len(v),)
+    assert hand.face_parts.shape == (len(hand.faces),)
+    assert hand.vertex_parts.min() >= 0 and hand.vertex_parts.max() <= 5
+    assert hand.face_parts.min() >= 0 and hand.face_parts.max() <= 5
+    assert np.all(np.bincount(hand.vertex_parts, minlength=6) > 0)
+    assert np.all(np.bincount(hand.face_parts, minlength=6) > 0)
+    # fingertip keypoints sit on their own finger (OpenPose order: thumb, index, middle, ring, little)
+    assert hand.vertex_parts[hand.tip_vertex_ids].tolist() == [1, 2, 3, 4, 5]
+
+
+def _flexion_case(j):
+    if j == CMC:
+        return pytest.param(j, marks=pytest.mark.xfail(strict=True, reason=(
+            "open hand v1: joint-13 pose correctives fold the palm centre (2 palm-palm face "
+            "pairs intersect from 1.0 rad; posedirs move palm vertices up to 4 cm at 1.1 rad)")))
+    return j
+
+
+@pytest.mark.parametrize("joint", [_flexion_case(j) for j in range(1, 16)])
+def test_ninety_degree_flexion_criterion(hand, rest, finger_volumes, joint):
+    """At 90 deg flexion of one joint: no self-intersection, finger volume kept within 10 %.
+
+    The thumb CMC (joint 13) flexes at most ``joint_limits[12, 0, 1]`` (1.1 rad, 63 deg)
+    anatomically, so it is tested at that limit instead of 90 deg. The volume criterion
+    is two-sided: |rest volume - bent volume| <= 10 % of that finger's voxel volume
+    (a gain would hide a fold).
+    """
+    v, _ = rest
+    angle = float(hand.joint_limits[12, 0, 1]) if joint == CMC else np.pi / 2
+    pose = torch.zeros(1, 45, dtype=torch.float64)
+    pose[0, 3 * (joint - 1) : 3 * joint] = torch.as_tensor(hand.joint_axes[joint - 1, 0] * angle)
+    bent = hand(hand_pose=pose).vertices[0].numpy()
+    assert len(self_intersecting_faces(bent, hand.faces)) == 0
+    change = (_volume(v, hand.faces) - _volume(bent, hand.faces)) / finger_volumes[JOINT_PART[joint]]
+    assert abs(change) <= 0.10
+
+
+@pytest.mark.slow
+def test_bundled_asset_is_what_the_script_builds(tmp_path):
+    """Rebuilding into a temp dir reproduces every array of the bundled npz."""
+    from model.hand.build_open_hand import ASSET_PATH, main
+
+    built = main(tmp_path / "open_hand_right.npz")
+    with np.load(built, allow_pickle=False) as new, np.load(ASSET_PATH, allow_pickle=False) as old:
+        assert sorted(new.files) == sorted(old.files)
+        for key in old.files:
+            a, b = new[key], old[key]
+            assert a.shape == b.shape and a.dtype == b.dtype, key
+            if np.issubdtype(b.dtype, np.floating):
+                np.testing.assert_allclose(a, b, atol=1e-6, rtol=0, err_msg=key)
+            else:
+                assert np.array_equal(a, b), key

@@ -1,0 +1,79 @@
+"""Hand fit round trip and refinement against a box."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import trimesh
+
+from model.geometry.sampling import sample_surface
+from model.geometry.sdf import SDFGrid
+from model.hand import load_hand_model
+from model.pipeline.energy import HandParameters
+from model.pipeline.evaluation import grasp_metrics
+from model.pipeline.fitting import FitConfig, fit_hand, kabsch
+from model.pipeline.refine import refine_hands
+
+torch.set_num_threads(1)
+
+
+def test_kabsch_recovers_a_rotation() -> None:
+    gen = torch.Generator().manual_seed(0)
+    src = torch.randn(2, 6, 3, generator=gen)
+    rot = torch.linalg.qr(torch.randn(2, 3, 3, generator=gen)).Q
+    rot = rot * torch.sign(torch.linalg.det(rot))[:, None, None]
+    dst = src @ rot.transpose(1, 2) + torch.tensor([0.1, -0.2, 0.3])
+    r, t = kabsch(src, dst, torch.ones(2, 6))
+    assert torch.allclose(r, rot, atol=1e-4)
+    assert torch.allclose(t, torch.tensor([0.1, -0.2, 0.3]).expand(2, 3), atol=1e-4)
+
+
+def test_fit_round_trip_joint_error_below_3mm() -> None:
+    """Surface points of known moderate poses (true part labels) fit back to <= 0.3 cm."""
+    hand = load_hand_model()
+    gen = torch.Generator().manual_seed(0)
+    g = 3
+    coeffs = torch.randn(g, 45, generator=gen) * 0.5 / (1 + torch.arange(45) / 4)
+    pose = hand.hands_mean[None] + coeffs @ hand.hands_components
+    orient = torch.randn(g, 3, generator=gen)
+    betas = 0.5 * torch.randn(g, 10, generator=gen)
+    transl = 0.05 * torch.randn(g, 3, generator=gen)
+    with torch.no_grad():
+        truth = hand(orient, pose, betas, transl)
+    points, parts = [], []
+    for k in range(g):
+        p, _, faces = sample_surface(truth.vertices[k].numpy(), hand.faces, 1000, seed=k)
+        points.append(p)
+        parts.append(hand.face_parts[faces])
+    fit = fit_hand(hand, points, parts, FitConfig(), seed=0)
+    error_cm = (fit.joints - truth.joints).norm(dim=-1).mean(-1) * 100
+    assert float(error_cm.max()) <= 0.3, error_cm
+    assert fit.vertices.shape == (g, hand.num_vertices, 3)
+    assert float(fit.fit_error_m.max()) < 0.004
+
+
+def test_refinement_removes_penetration_and_keeps_contact() -> None:
+    """A hand pressed 5 mm into a box: refinement leaves < 1 mm depth and stays in contact."""
+    hand = load_hand_model()
+    pose = hand.hands_mean[None].clone()
+    orient = torch.tensor([[np.pi / 2, 0.0, 0.0]])  # palm (rest -y) facing -z
+    with torch.no_grad():
+        v = hand(orient, pose).vertices[0].numpy()
+    box = trimesh.creation.box(extents=(0.3, 0.3, 0.1))
+    top = 0.05
+    # the lowest hand point 5 mm below the top face of the box
+    transl = torch.tensor([[-v[:, 0].mean(), -v[:, 1].mean(), top - v[:, 2].min() - 0.005]])
+    params = HandParameters(orient, pose, torch.zeros(1, 10), transl.float())
+    grid = SDFGrid.from_mesh(np.asarray(box.vertices), np.asarray(box.faces), resolution=48)
+    with torch.no_grad():
+        before_v = hand(orient, pose, torch.zeros(1, 10), transl).vertices[0].numpy()
+    refined, _ = refine_hands(hand, params, grid)
+    with torch.no_grad():
+        after_v = hand(refined.global_orient, refined.hand_pose, refined.betas,
+                       refined.transl).vertices[0].numpy()
+    before = grasp_metrics(before_v, hand.faces, hand.vertex_parts, box.vertices, box.faces)
+    after = grasp_metrics(after_v, hand.faces, hand.vertex_parts, box.vertices, box.faces)
+    assert before.penetration_depth_cm > 0.45
+    assert after.penetration_depth_cm < 0.1, after
+    assert after.intersection_volume_cm3 < before.intersection_volume_cm3
+    assert after.in_contact

@@ -1,0 +1,103 @@
+"""Generator end to end: structure, frames, reproducibility; the GF field stages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import sphere_mesh
+
+from model.pipeline.field import LatentField, extract_hand_mesh, meshing_bounds
+from model.pipeline.generator import Generator, GeneratorConfig
+from model.pipeline.results import GenerationResult, GraspMetrics
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def analytic_generator(analytic_net: torch.nn.Module) -> Generator:
+    # The analytic field is fp32 grid lookups: no bf16; a 96-point grid keeps it quick.
+    cfg = GeneratorConfig(bf16=False, resolution=96)
+    return Generator(analytic_net, {"config": {"data": {"object_points": 128}}}, config=cfg)
+
+
+@pytest.fixture(scope="module")
+def result(analytic_generator: Generator, object_cloud: np.ndarray) -> GenerationResult:
+    return analytic_generator.generate(object_cloud, num_grasps=2, seed=5, refine=True,
+                                       object_mesh=sphere_mesh())
+
+
+def test_generate_structure_and_quality(result: GenerationResult, analytic_net) -> None:
+    assert len(result.grasps) == 2 and result.failed == 0
+    assert [g.seed for g in result.grasps] == [5, 6]
+    for key in ("encode", "decode_mesh", "fit", "refine", "metrics", "total"):
+        assert result.timings[key] >= 0.0
+    hand_v = analytic_net.hand_vertices
+    for grasp in result.grasps:
+        assert grasp.hand.vertices.shape == (hand_v.shape[0], 3)
+        assert grasp.hand.joints.shape == (21, 3)
+        assert grasp.hand.params.hand_pose.shape == (45,)
+        assert len(grasp.gf_hand_parts) == len(grasp.gf_hand_vertices)
+        assert set(np.unique(grasp.gf_hand_parts)) == set(range(6))
+        # the analytic field is the true hand: the fit lands within 4 mm (mean, one way)
+        assert grasp.hand.fit_error_m < 0.004
+        assert isinstance(grasp.metrics, GraspMetrics)
+        assert isinstance(grasp.metrics_before_refine, GraspMetrics)
+        assert grasp.metrics.in_contact
+        assert grasp.metrics.penetration_depth_cm < 0.4
+
+
+def test_outputs_follow_the_input_frame(analytic_generator: Generator, object_cloud: np.ndarray,
+                                        result: GenerationResult) -> None:
+    offset = np.array([10.0, -3.0, 2.5])
+    v, f = sphere_mesh()
+    moved = analytic_generator.generate(object_cloud + offset, num_grasps=1, seed=5,
+                                        refine=True, object_mesh=(v + offset, f))
+    a, b = result.grasps[0], moved.grasps[0]
+    assert np.allclose(moved.object_centre - result.object_centre, offset, atol=1e-9)
+    assert np.allclose(b.gf_hand_vertices - offset, a.gf_hand_vertices, atol=1e-4)
+    assert np.allclose(b.hand.params.transl - offset, a.hand.params.transl, atol=1e-3)
+    assert np.allclose(b.hand.joints - offset, a.hand.joints, atol=1e-3)
+    assert b.metrics.in_contact == a.metrics.in_contact
+    assert abs(b.metrics.penetration_depth_cm - a.metrics.penetration_depth_cm) < 1e-6
+    assert np.array_equal(a.hand.vertices, result.grasps[0].hand.vertices)
+
+
+def test_same_seed_same_grasp(analytic_generator: Generator, object_cloud: np.ndarray,
+                              result: GenerationResult) -> None:
+    # grasp 1 of seed 5 is reproducible alone with seed 6
+    alone = analytic_generator.generate(object_cloud, num_grasps=1, seed=6, refine=True,
+                                        object_mesh=sphere_mesh())
+    assert np.array_equal(alone.grasps[0].gf_hand_vertices, result.grasps[1].gf_hand_vertices)
+    assert np.array_equal(alone.grasps[0].hand.vertices, result.grasps[1].hand.vertices)
+
+
+def test_adaptive_mesh_matches_dense_with_fewer_queries(analytic_net, object_cloud) -> None:
+    """Adaptive vs the paper's dense two-stage grid on the same field (64 points/axis)."""
+    from model.metrics.reconstruction import chamfer_distance_cm2
+
+    latent = analytic_net.sample_latent(torch.zeros(1, 4), 1, 0)[0]
+    centred = object_cloud - object_cloud.mean(0)
+    dense_f = LatentField(analytic_net, latent, bf16=False)
+    dense = extract_hand_mesh(dense_f, (np.full(3, -1.0), np.full(3, 1.0)), "dense", 64)
+    ours_f = LatentField(analytic_net, latent, bf16=False)
+    ours = extract_hand_mesh(ours_f, (np.full(3, -1.0), np.full(3, 1.0)), "adaptive", 64)
+    assert chamfer_distance_cm2(dense.vertices / 3.0, ours.vertices / 3.0) < 1e-6
+    assert dense.num_queries / ours.num_queries > 6  # 8.4x at 64 points; >15x at 128
+    # the box around the object (what the generator uses) keeps the surface to within
+    # the grid spacing (2.7 mm at 64 points) and needs fewer queries still
+    box_f = LatentField(analytic_net, latent, bf16=False)
+    boxed = extract_hand_mesh(box_f, meshing_bounds(centred * 3.0), "adaptive", 64)
+    assert chamfer_distance_cm2(dense.vertices / 3.0, boxed.vertices / 3.0) < 0.05
+    assert boxed.num_queries < ours.num_queries
+
+
+def test_from_checkpoint_info(tiny_checkpoint: Path) -> None:
+    gen = Generator.from_checkpoint(tiny_checkpoint)
+    info = gen.info
+    assert info["task"] == "grasp_synthesis"
+    assert info["hand_model"]["sha256"] == gen.hand.sha256
+    assert info["evaluation"] == {"note": "test fixture"}
+    assert gen.num_object_points == 128
