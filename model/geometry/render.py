@@ -268,10 +268,14 @@ class Renderer:
                 if len(faces) == 0:
                     bodies.append(-2)  # never matches a pybullet id
                     continue
+                # Explicit vertex normals: without them pybullet derives normals
+                # from vertex positions (as if every mesh were centred at the origin).
+                normals = _vertex_normals(vertices, faces)
                 shape = p.createVisualShape(
                     p.GEOM_MESH,
                     vertices=vertices.tolist(),
                     indices=faces.reshape(-1).tolist(),
+                    normals=normals.tolist(),
                     rgbaColor=[float(c) for c in np.asarray(mesh.rgba, dtype=float)],
                     physicsClientId=client,
                 )
@@ -389,3 +393,15 @@ def image_grid(
         r, c = divmod(index, cols)
         grid[r * h : (r + 1) * h, c * w : (c + 1) * w] = image[..., :3]
     return grid
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) of a triangle mesh."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    normals = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(normals, f[:, k], face_n)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals / np.where(length > 0, length, 1.0)

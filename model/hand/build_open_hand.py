@@ -607,7 +607,14 @@ def fit_posedirs(sk: Skeleton, arrays: dict[str, np.ndarray], axes: np.ndarray,
         a0 = CHAINS[chain][0]
         radius = (_THUMB_RADII if chain == 4 else _FINGERS[chain][3])[j - a0]
         half_width = _BLEND_RADII * radius
-        chain_w = weights[:, [0, a0, a0 + 1, a0 + 2]].sum(axis=1)
+        # The thumb's CMC sits inside the palm: only thumb-chain skin follows its
+        # bend (not the palm), and it is fitted within its anatomical range.
+        chain_cols = [a0, a0 + 1, a0 + 2] if j == 13 else [0, a0, a0 + 1, a0 + 2]
+        chain_w = weights[:, chain_cols].sum(axis=1)
+        joint_angles = angles
+        if j == 13:
+            top = float(joint_limits()[12, 0, 1])
+            joint_angles = (top / 2, top)
         rel = v - rest_j[j]
         radial = np.linalg.norm(rel - np.outer(rel @ axes[j - 1, 2], axes[j - 1, 2]), axis=1)
         # How much of the bend each vertex follows: all of it on the finger, a
@@ -616,7 +623,7 @@ def fit_posedirs(sk: Skeleton, arrays: dict[str, np.ndarray], axes: np.ndarray,
         share = (chain_w**2 * (1 - _smoothstep((radial - 1.4 * radius) / (0.8 * radius)))
                  * _smoothstep((u + half_width + 0.008) / 0.008))
         feats, offs = [], []
-        for ang in angles:
+        for ang in joint_angles:
             rot = _rotation(axes[j - 1, 0], ang)
             pose = np.zeros(48)
             pose[3 * j : 3 * j + 3] = axes[j - 1, 0] * ang

@@ -124,7 +124,7 @@ def _simulate(hand_v: NDArray, hand_f: NDArray, obj: EvalObject) -> float:
 
 def _hand_from_params(hand: HandModel, params: dict[str, ArrayLike]) -> tuple[NDArray, NDArray]:
     with torch.no_grad():
-        out = hand(**{k: torch.as_tensor(np.asarray(params[k], np.float32)).reshape(1, -1)
+        out = hand(**{k: torch.tensor(np.asarray(params[k], np.float32)).reshape(1, -1)
                       for k in ("global_orient", "hand_pose", "betas", "transl")})
     return out.vertices[0].numpy().astype(np.float64), out.joints[0].numpy().astype(np.float64)
 

@@ -9,6 +9,7 @@ optional bfloat16 autocast, and choose the meshing box.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -40,6 +41,85 @@ class FieldOutputs:
     part_logits: NDArray[np.float32]
 
 
+class _BranchEvaluator:
+    """One :class:`model.nets.decoder.SDFDecoder` branch specialised to a fixed latent.
+
+    The latent's share of the first layer and of the skip layer is computed once (fp32);
+    per point only the xyz columns of those layers remain, also in fp32, and the wide
+    hidden layers run under bfloat16 autocast when asked. Besides saving the latent
+    matmuls, this keeps the query coordinates out of bfloat16, whose 8-bit mantissa would
+    quantise GF coordinates to ~2⁻⁸ relative (about 0.6 mm at 0.5 GF units) and leave
+    steps in the extracted surface. Same outputs as ``branch(points, latent)`` in fp32.
+    """
+
+    def __init__(self, branch: torch.nn.Module, latent: torch.Tensor, bf16: bool) -> None:
+        self.branch = branch
+        self.bf16 = bf16
+        d = latent.shape[-1]
+        z = latent.reshape(1, d).float()
+        with torch.no_grad():
+            w0 = branch.layers[0].weight.float()
+            self.first_xyz = w0[:, d:].T.contiguous()  # (3, width)
+            self.first_const = z @ w0[:, :d].T + branch.layers[0].bias.float()
+            self.skip = int(branch.skip_layer)
+            self.weights = [(layer.weight.detach(), layer.bias.detach())
+                            for layer in branch.layers]
+            if self.skip > 0:
+                ws = self.weights[self.skip][0].float()
+                hidden = ws.shape[1] - d - 3
+                self.skip_hidden = ws[:, :hidden]
+                self.skip_xyz = ws[:, hidden + d:].T.contiguous()
+                self.skip_const = (z @ ws[:, hidden:hidden + d].T
+                                   + self.weights[self.skip][1].float())
+
+    def __call__(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None."""
+        x = torch.relu(points @ self.first_xyz + self.first_const)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            for i in range(1, len(self.weights)):
+                w, b = self.weights[i]
+                if i == self.skip:
+                    pre = torch.nn.functional.linear(x, self.skip_hidden)
+                    x = torch.relu(pre.float() + points @ self.skip_xyz + self.skip_const)
+                else:
+                    x = torch.relu(torch.nn.functional.linear(x, w, b))
+            sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x).float())
+            parts = None if self.branch.part_head is None else self.branch.part_head(x).float()
+        return sdf, parts
+
+
+def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
+                  ) -> Callable[[torch.Tensor], dict[str, torch.Tensor]] | None:
+    """A per-latent evaluator for the project's decoders, or None for other networks."""
+    decoder = getattr(net, "decoder", None)
+    if decoder is None or getattr(decoder, "training", False):
+        return None
+    if hasattr(decoder, "branch") and hasattr(decoder.branch, "layers"):
+        branch = _BranchEvaluator(decoder.branch, latent, bf16)
+
+        def one(points: torch.Tensor) -> dict[str, torch.Tensor]:
+            sdf, parts = branch(points)
+            out = {"hand_sdf": sdf[:, 0], "object_sdf": sdf[:, 1]}
+            if parts is not None:
+                out["part_logits"] = parts
+            return out
+
+        return one
+    if hasattr(decoder, "hand") and hasattr(decoder, "object"):
+        hand = _BranchEvaluator(decoder.hand, latent, bf16)
+        obj = _BranchEvaluator(decoder.object, latent, bf16)
+
+        def two(points: torch.Tensor) -> dict[str, torch.Tensor]:
+            hand_sdf, parts = hand(points)
+            out = {"hand_sdf": hand_sdf[:, 0], "object_sdf": obj(points)[0][:, 0]}
+            if parts is not None:
+                out["part_logits"] = parts
+            return out
+
+        return two
+    return None
+
+
 class LatentField:
     """The grasping field of one decoder latent, evaluated in chunks.
 
@@ -51,22 +131,30 @@ class LatentField:
     chunk_size : int
         Points per decoder call.
     bf16 : bool
-        CPU bfloat16 autocast (2.5–4× faster on this CPU; see ``docs/PIPELINE.md`` for
-        the measured surface tolerance).
+        CPU bfloat16 autocast of the hidden layers (2.5–4× faster on this CPU; see
+        ``docs/PIPELINE.md`` for the measured surface tolerance).
+    fast : bool
+        Use the per-latent evaluator (:class:`_BranchEvaluator`) for the project's
+        decoders: latent matmuls done once, query coordinates kept in fp32.
     """
 
     def __init__(self, net: torch.nn.Module, latent: torch.Tensor,
-                 chunk_size: int = DEFAULT_CHUNK, bf16: bool = True) -> None:
+                 chunk_size: int = DEFAULT_CHUNK, bf16: bool = True, fast: bool = True) -> None:
         self.net = net
         self.latent = latent.reshape(1, -1).float()
         self.chunk_size = int(chunk_size)
         self.bf16 = bool(bf16)
         self.num_queries = 0
+        with torch.no_grad():
+            self._fast = _fast_decoder(net, self.latent, self.bf16) if fast else None
 
     def _decode(self, points: torch.Tensor) -> dict[str, torch.Tensor]:
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            out = self.net.decode(points[None], self.latent.to(points.device))
         self.num_queries += int(points.shape[0])
+        with torch.no_grad():
+            if self._fast is not None:
+                return {k: v.float() for k, v in self._fast(points.float()).items()}
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+                out = self.net.decode(points[None], self.latent.to(points.device))
         return {k: v[0].float() for k, v in out.items()}
 
     def evaluate(self, points_gf: NDArray[np.floating]) -> FieldOutputs:

@@ -32,7 +32,7 @@ model:
   object_dim: 16
   hand_latent_dim: 8
   encoder: {hidden_dim: 16, num_blocks: 2}
-  decoder: {width: 96, num_layers: 5, skip_layer: 3, skip_width: 160, dropout: 0.0}
+  decoder: {width: 128, num_layers: 5, skip_layer: 3, skip_width: 192, dropout: 0.0}
 data: {object_points: 128, hand_points: 64, queries_per_grasp: 256}
 """
 TINY_BASELINE = """\
@@ -68,7 +68,7 @@ def sphere_mesh() -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(s.vertices), np.asarray(s.faces)
 
 
-def _train_tiny_field(net: torch.nn.Module, steps: int = 250) -> None:
+def _train_tiny_field(net: torch.nn.Module, steps: int = 500) -> None:
     hand = load_hand_model()
     p = scene_params()
     with torch.no_grad():
@@ -92,7 +92,8 @@ def _train_tiny_field(net: torch.nn.Module, steps: int = 250) -> None:
     pt = torch.as_tensor(parts)[None]
     cloud = torch.as_tensor(ss[:128] * GF_SCALE, dtype=torch.float32)[None]
     torch.manual_seed(0)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    opt = torch.optim.Adam(net.parameters(), lr=5e-3)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=200, gamma=0.4)
     for _ in range(steps):
         code = net.encode_object(cloud)
         z = torch.randn(1, net.hand_latent_dim)
@@ -105,6 +106,7 @@ def _train_tiny_field(net: torch.nn.Module, steps: int = 250) -> None:
         opt.zero_grad()
         loss.backward()
         opt.step()
+        sched.step()
     net.eval()
 
 
@@ -171,7 +173,7 @@ def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     hand = load_hand_model()
     return save_checkpoint(root / "tiny-gf.safetensors", net, {
         "config": cfg, "hand_model": {"name": hand.name, "sha256": hand.sha256},
-        "training_steps": 250, "evaluation": {"note": "test fixture"}})
+        "training_steps": 500, "evaluation": {"note": "test fixture"}})
 
 
 @pytest.fixture(scope="session")

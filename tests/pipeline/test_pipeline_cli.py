@@ -77,9 +77,9 @@ def test_eval_objects_folder_and_bench(tiny_checkpoint: Path, tmp_path: Path) ->
     report = json.loads((out / "eval.json").read_text())
     assert report["objects"] == 1 and report["table"]["GT"]["count"] == 0
     res = runner.invoke(app, ["bench", "--checkpoint", str(tiny_checkpoint), "--objects",
-                              str(folder), "--resolution", "32", "--out", str(out)])
+                              str(folder), "--resolution", "64", "--out", str(out)])
     assert res.exit_code == 0, res.output
     bench = json.loads((out / "bench.json").read_text())
-    assert bench["dense_queries"] == 2 * 32**3 or bench["dense_queries"] == 32**3
+    assert bench["dense_queries"] in (64**3, 2 * 64**3)
     assert bench["adaptive_queries"] < bench["dense_queries"]
     assert "speed-up" in res.output

@@ -56,18 +56,21 @@ def preview_png(path: Path, object_mesh: tuple[np.ndarray, np.ndarray] | None,
     """A grid of one rendered view per grasp (pybullet), or vertex splats without it."""
     from model.geometry.render import save_png
 
-    centre = cloud.mean(0)
     images = []
     for hv, hf in hands[:8] or [(np.zeros((0, 3)), np.zeros((0, 3), int))]:
-        images.append(_render_one(object_mesh, cloud, hv, hf, centre))
+        both = np.concatenate([cloud, hv]) if len(hv) else cloud
+        lo, hi = both.min(0), both.max(0)
+        images.append(_render_one(object_mesh, cloud, hv, hf, 0.5 * (lo + hi),
+                                  float(np.linalg.norm(hi - lo))))
     from model.geometry.render import image_grid
 
     save_png(path, image_grid(images, cols=min(4, len(images))))
 
 
 def _render_one(object_mesh: Any, cloud: np.ndarray, hv: np.ndarray, hf: np.ndarray,
-                centre: np.ndarray, size: int = 256) -> np.ndarray:
-    eye = centre + np.array([0.35, -0.35, 0.3])
+                centre: np.ndarray, extent: float, size: int = 256) -> np.ndarray:
+    # 40° field of view: a distance of 1.6 scene diagonals frames everything
+    eye = centre + 1.6 * max(extent, 0.05) * np.array([0.6, -0.6, 0.5])
     try:
         from model.geometry.render import Camera, RenderMesh, render_meshes
 
@@ -77,7 +80,8 @@ def _render_one(object_mesh: Any, cloud: np.ndarray, hv: np.ndarray, hf: np.ndar
         if len(hf):
             meshes.append(RenderMesh(hv, hf, (0.95, 0.75, 0.6, 1.0)))
         if meshes:
-            camera = Camera.look_at(eye, centre, width=size, height=size, far=3.0)
+            camera = Camera.look_at(eye, centre, width=size, height=size,
+                                     far=10.0 * max(extent, 0.1))
             return render_meshes(meshes, camera).rgb
     except ImportError:  # pybullet missing: fall back to a splat of the points
         pass
@@ -89,7 +93,7 @@ def _render_one(object_mesh: Any, cloud: np.ndarray, hv: np.ndarray, hf: np.ndar
         if len(pts) == 0:
             continue
         cam = pts @ t[:3, :3].T + t[:3, 3]
-        uv = (cam[:, :2] / cam[:, 2:3] * size * 1.2 + size / 2).astype(int)
+        uv = (cam[:, :2] / cam[:, 2:3] * size * 1.3 + size / 2).astype(int)
         ok = np.all((uv >= 0) & (uv < size), axis=1)
         img[uv[ok, 1], uv[ok, 0]] = colour
     return img

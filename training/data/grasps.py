@@ -61,6 +61,9 @@ class SynthesisConfig:
     lr_pose: float = 0.03
     lr_betas: float = 0.01
     beta_sigma: float = 0.8
+    squeeze_step_rad: float = 0.02  # adaptive squeeze: flexion added per round ...
+    squeeze_rounds: int = 8  # ... for at most this many rounds
+    squeeze_depth_m: float = 0.0015  # until the finger presses this deep
 
 
 @dataclass
@@ -264,6 +267,34 @@ class GraspSynthesizer:
                     break
                 params.transl += shift[:, None] * normals
 
+    def _squeeze(self, params: E.HandParameters, sdf: SDFGrid) -> None:
+        """GraspIt-style squeeze: flex each finger touching the object until it presses.
+
+        Touching contacts carry no friction in simulation; each finger whose
+        closest point is within 4 mm of the surface is flexed (all three
+        joints) by ``squeeze_step_rad`` per round until it is
+        ``squeeze_depth_m`` inside, for at most ``squeeze_rounds`` rounds.
+        """
+        cfg = self.cfg
+        flex = torch.as_tensor(self.hand.joint_axes[:, 0], dtype=torch.float32)  # (15, 3)
+        parts = torch.as_tensor(self.hand.vertex_parts)
+        finger_joints = {1: (13, 14, 15), 2: (1, 2, 3), 3: (4, 5, 6), 4: (10, 11, 12), 5: (7, 8, 9)}
+        for _ in range(cfg.squeeze_rounds):
+            out = self.hand(params.global_orient, params.hand_pose, params.betas, params.transl)
+            sdf_v = sdf(out.vertices)
+            moved = False
+            pose = params.hand_pose.reshape(-1, 15, 3)
+            for part, joints in finger_joints.items():
+                closest = sdf_v[:, parts == part].amin(dim=1)
+                press = (closest < 0.004) & (closest > -cfg.squeeze_depth_m)
+                if bool(press.any()):
+                    moved = True
+                    for j in joints:
+                        pose[:, j - 1] += cfg.squeeze_step_rad * press[:, None] * flex[j - 1]
+            params.hand_pose = pose.reshape(-1, 45)
+            if not moved:
+                break
+
     # ------------------------------------------------------------------ optimise
     def object_sdf(self, vertices: np.ndarray, faces: np.ndarray) -> SDFGrid:
         """Fine SDF grid of the object (spacing ``sdf_spacing_m``)."""
@@ -374,6 +405,7 @@ class GraspSynthesizer:
         E.optimise(params, make_energy(keep), rest_steps, rates,
                    schedule=lambda s: 1.0 if s < 0.6 * rest_steps else 0.3)
         with torch.no_grad():
+            self._squeeze(params, sdf)
             out = self.hand(params.global_orient, params.hand_pose, params.betas, params.transl)
             sdf_v = sdf(out.vertices)
             zd = torch.where(active, zone_distances(sdf_v, zone_mask_keep), torch.zeros(1))

@@ -1,0 +1,123 @@
+"""Dataset build: format, determinism, resumability, imports, stats (issue: synthetic dataset)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from training.data.build import PRESETS, Preset, build_dataset, shard_done
+from training.data.stats import dataset_stats, format_stats
+
+MICRO = Preset("micro", objects_per_category=1, grasps_per_object=1, candidates_per_batch=8,
+               max_batches=1, objects_per_shard=1, synthesis_steps=60, surface_points=1000,
+               renders=1, image_size=64, categories=("box", "can", "bottle"))
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, float]:
+    out = tmp_path_factory.mktemp("tiny")
+    start = time.perf_counter()
+    build_dataset(out, PRESETS["tiny"], seed=0, workers=2)
+    return out, time.perf_counter() - start
+
+
+def test_tiny_builds_within_two_minutes_and_passes_quality(tiny: tuple[Path, float]) -> None:
+    out, seconds = tiny
+    assert seconds <= 120, f"tiny preset took {seconds:.0f} s"
+    s = dataset_stats(out)
+    assert s["grasps"] >= 10
+    assert len(s["categories"]) == 10
+    assert s["contact_percent"] == 100.0
+    assert s["mean_penetration_depth_cm"] <= 0.5
+    assert s["mean_simulation_displacement_cm"] <= 2.0
+    assert "| contact | 100.0 % |" in format_stats(s)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert {o["split"] for o in manifest["objects"]} == {"train", "val", "test"}
+    assert sum(manifest["num_grasps"].values()) == s["grasps"]
+
+
+def test_shard_arrays_follow_the_format(tiny: tuple[Path, float]) -> None:
+    out, _ = tiny
+    shard = sorted((out / "shards").glob("train-*.npz"))[0]
+    with np.load(shard, allow_pickle=False) as z:
+        g = len(z["grasp_type"])
+        assert g >= 1
+        assert z["query_points"].shape[1] >= 40_000 and z["query_points"].dtype == np.float16
+        assert z["hand_sdf"].dtype == np.float16 and z["object_sdf"].dtype == np.float16
+        assert z["hand_part"].dtype == np.uint8
+        hand_sdf = z["hand_sdf"].astype(np.float32)
+        assert np.all(z["hand_part"][np.abs(hand_sdf) > 0.0101] == 255)
+        assert np.all(z["hand_part"][np.abs(hand_sdf) < 0.0099] <= 5)
+        d = np.minimum(np.abs(z["hand_sdf"]), np.abs(z["object_sdf"])).astype(np.float32)
+        assert np.mean(d < 0.05) > 0.93  # 95 % of the queries sit near a surface
+        assert z["rgb"].shape == (g, 1, 256, 256, 3) and z["rgb"].dtype == np.uint8
+        assert set(np.unique(z["mask"])) <= {0, 1, 2} and (z["mask"] == 1).any()
+        assert z["cam_K"].shape == (g, 1, 3, 3) and z["cam_T"].shape == (g, 1, 4, 4)
+        assert z["hand_pose"].shape == (g, 45) and z["betas"].shape == (g, 10)
+        assert z["metrics"].shape == (g, 6)
+
+
+def test_same_seed_gives_identical_manifest_and_shards(tmp_path: Path) -> None:
+    a = build_dataset(tmp_path / "a", MICRO, seed=3)
+    b = build_dataset(tmp_path / "b", MICRO, seed=3)
+    assert a and a == b
+    for name in a["shard_sha256"]:
+        assert (tmp_path / "a" / "shards" / f"{name}.npz").read_bytes() == (
+            tmp_path / "b" / "shards" / f"{name}.npz").read_bytes()
+    c = build_dataset(tmp_path / "c", MICRO, seed=4)
+    assert c["shard_sha256"] != a["shard_sha256"]
+
+
+def test_resume_rebuilds_only_missing_or_corrupt_shards(tmp_path: Path) -> None:
+    out = tmp_path / "ds"
+    first = build_dataset(out, MICRO, seed=5)
+    names = sorted(first["shard_sha256"])
+    # A "killed" run: one shard lost its sidecar, one is truncated, a temp file is left over.
+    (out / "shards" / f"{names[0]}.json").unlink()
+    broken = out / "shards" / f"{names[1]}.npz"
+    broken.write_bytes(broken.read_bytes()[:100])
+    (out / "shards" / f".{names[2]}.tmp.npz").write_bytes(b"partial")
+    (out / "manifest.json").unlink()
+    assert not shard_done(out, names[0]) and not shard_done(out, names[1])
+    assert shard_done(out, names[2])
+    built: list[str] = []
+    second = build_dataset(out, MICRO, seed=5, progress=lambda side: built.append(side["name"]))
+    assert sorted(built) == sorted(names[:2])
+    assert second == first
+
+
+def test_partial_shard_range_writes_no_manifest_until_complete(tmp_path: Path) -> None:
+    out = tmp_path / "ds"
+    assert build_dataset(out, MICRO, seed=6, shard=(0, 2)) == {}
+    assert not (out / "manifest.json").exists()
+    manifest = build_dataset(out, MICRO, seed=6, shard=(1, 2))
+    assert manifest and (out / "manifest.json").exists()
+
+
+def test_import_folder_build_reports_bad_files_and_continues(tmp_path: Path) -> None:
+    from training.data.novel_objects import make_novel_object
+
+    src = tmp_path / "meshes"
+    src.mkdir()
+    make_novel_object("pear", 0).to_trimesh().export(src / "pear.obj")
+    (src / "broken.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\n")
+    preset = Preset("imp", objects_per_category=1, grasps_per_object=1, candidates_per_batch=8,
+                    max_batches=1, objects_per_shard=1, synthesis_steps=40, surface_points=500,
+                    image_size=64)
+    manifest = build_dataset(tmp_path / "ds", preset, seed=0, objects=src)
+    assert manifest
+    rejected = manifest["rejected_objects"]
+    assert [Path(r["file"]).name for r in rejected] == ["broken.ply"]
+    assert "broken.ply" in rejected[0]["reason"] or len(rejected[0]["reason"]) > 5
+    assert len(manifest["objects"]) == 1
+
+
+def test_other_preset_in_same_folder_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "ds"
+    build_dataset(out, MICRO, seed=7, shard=(0, 3))
+    with pytest.raises(ValueError, match="another preset/seed"):
+        build_dataset(out, MICRO, seed=8)
