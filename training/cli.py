@@ -1,8 +1,8 @@
 """The ``graspfield`` command line.
 
-Each command group lives in its own module under ``training/commands`` (or the
-package it belongs to) and is imported lazily, so ``graspfield --help`` stays
-fast and a broken optional dependency only affects its own command.
+Each command group lives in its own module under ``training/commands``; those
+modules import their heavy dependencies inside the command functions, so
+``graspfield --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ _COMMANDS: list[tuple[str, str, str]] = [
     ("train", "training.commands.train", "train"),
     ("generate", "training.commands.generate", "generate"),
     ("eval", "training.commands.evaluate", "evaluate"),
+    ("eval-field", "training.commands.field_eval", "field_eval"),
     ("bench", "training.commands.bench", "bench"),
     ("serve", "training.commands.serve", "serve"),
 ]
