@@ -104,15 +104,7 @@ def test_every_vertex_and_face_has_a_part(hand, rest):
     assert hand.vertex_parts[hand.tip_vertex_ids].tolist() == [1, 2, 3, 4, 5]
 
 
-def _flexion_case(j):
-    if j == CMC:
-        return pytest.param(j, marks=pytest.mark.xfail(strict=True, reason=(
-            "open hand v1: joint-13 pose correctives fold the palm centre (2 palm-palm face "
-            "pairs intersect from 1.0 rad; posedirs move palm vertices up to 4 cm at 1.1 rad)")))
-    return j
-
-
-@pytest.mark.parametrize("joint", [_flexion_case(j) for j in range(1, 16)])
+@pytest.mark.parametrize("joint", list(range(1, 16)))
 def test_ninety_degree_flexion_criterion(hand, rest, finger_volumes, joint):
     """At 90 deg flexion of one joint: no self-intersection, finger volume kept within 10 %.
 
