@@ -70,8 +70,14 @@ class SDFDecoder(nn.Module):
         num_sdf: int = 2,
         num_parts: int = NUM_PARTS,
         sdf_scale: float = 0.1,
+        xyz_scale: float = 1.0,
     ):
         super().__init__()
+        # Query coordinates are multiplied by ``xyz_scale`` before entering the MLP:
+        # GF coordinates (~±0.3 around a grasp) are small next to the latent's
+        # entries, and a larger input scale lets thin parts (fingers) be fitted in
+        # far fewer steps (measured: CPU preset, see docs/MODEL_CARD.md).
+        self.xyz_scale = float(xyz_scale)
         in_dim = latent_dim + 3
         skip_width = 2 * width if skip_width is None else skip_width
         self.skip_layer = skip_layer if 0 < skip_layer < num_layers else -1
@@ -106,7 +112,8 @@ class SDFDecoder(nn.Module):
         part_logits : (B, Q, num_parts) float or None
         """
         b, q, _ = query_points.shape
-        inp = torch.cat([latent[:, None, :].expand(-1, q, -1), query_points], dim=2)
+        xyz = query_points * self.xyz_scale
+        inp = torch.cat([latent[:, None, :].expand(-1, q, -1), xyz], dim=2)
         inp = inp.reshape(b * q, -1)
         x = inp
         for i, layer in enumerate(self.layers):
@@ -171,7 +178,7 @@ def build_decoder(latent_dim: int, cfg: Mapping[str, Any]) -> nn.Module:
     """Build a decoder from a ``model.decoder`` config section.
 
     Keys: ``branches`` (1 or 2), ``width``, ``num_layers``, ``skip_layer``, ``skip_width``,
-    ``dropout``, ``weight_norm``, ``num_parts``, ``sdf_scale``.
+    ``dropout``, ``weight_norm``, ``num_parts``, ``sdf_scale``, ``xyz_scale``.
     """
     kwargs: dict[str, Any] = {
         "width": int(cfg.get("width", 512)),
@@ -182,6 +189,7 @@ def build_decoder(latent_dim: int, cfg: Mapping[str, Any]) -> nn.Module:
         "use_weight_norm": bool(cfg.get("weight_norm", True)),
         "num_parts": int(cfg.get("num_parts", NUM_PARTS)),
         "sdf_scale": float(cfg.get("sdf_scale", 0.1)),
+        "xyz_scale": float(cfg.get("xyz_scale", 1.0)),
     }
     branches = int(cfg.get("branches", 1))
     if branches == 1:

@@ -59,7 +59,8 @@ class _BranchEvaluator:
         z = latent.reshape(1, d).float()
         with torch.no_grad():
             w0 = branch.layers[0].weight.float()
-            self.first_xyz = w0[:, d:].T.contiguous()  # (3, width)
+            scale = float(getattr(branch, "xyz_scale", 1.0))
+            self.first_xyz = (w0[:, d:].T * scale).contiguous()  # (3, width)
             self.first_const = z @ w0[:, :d].T + branch.layers[0].bias.float()
             self.skip = int(branch.skip_layer)
             self.weights = [(layer.weight.detach(), layer.bias.detach())
@@ -68,7 +69,7 @@ class _BranchEvaluator:
                 ws = self.weights[self.skip][0].float()
                 hidden = ws.shape[1] - d - 3
                 self.skip_hidden = ws[:, :hidden]
-                self.skip_xyz = ws[:, hidden + d:].T.contiguous()
+                self.skip_xyz = (ws[:, hidden + d:].T * scale).contiguous()
                 self.skip_const = (z @ ws[:, hidden:hidden + d].T
                                    + self.weights[self.skip][1].float())
 
