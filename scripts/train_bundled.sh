@@ -11,7 +11,7 @@ graspfield data build --preset small --out "$DATA" --workers 2
 #    KL weight 0.1 per grasp divided by the 2048 query points the SDF loss is averaged over, as the
 #    paper sums the reconstruction loss over points — with 0.1 on a per-point mean the posterior collapses)
 graspfield train --config gf-grasp-cpu --data "$DATA" --out "$RUNS/gf-grasp-v1" --bf16 --threads 2 \
-  --steps "${GF_STEPS:-1200}" --set losses.part.start=0.5 --set losses.part.weight=0.02 --set losses.kl.weight=5e-5
+  --steps "${GF_STEPS:-1500}" --set losses.part.start=0.5 --set losses.part.weight=0.02 --set losses.kl.weight=5e-5
 # 3. the paper's baseline (parameter regression)
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 2 \
   --steps "${BASELINE_STEPS:-1500}"

@@ -7,9 +7,10 @@ model:
   object_dim: 128
   hand_latent_dim: 128
   encoder: {hidden_dim: 128}
-  # xyz_scale 8 and no dropout: measured to fit the thin hand surface several times faster
-  # in a short CPU run (overfit probe: object L1 1.5 vs 2.6 mm after 150 steps).
-  decoder: {width: 256, skip_width: 512, xyz_scale: 8.0, dropout: 0.0}
+  # Fourier features of the query point (8 bands) and no dropout: measured on an overfit probe
+  # (16 grasps, 150 steps): hand L1 2.7 mm / object 0.8 mm, against 4.3 / 2.6 mm for the plain
+  # xyz input with dropout 0.2 — thin fingers need the higher-frequency input in a short run.
+  decoder: {width: 256, skip_width: 512, fourier_bands: 8, dropout: 0.0}
 data:
   object_points: 1024
   hand_points: 1024
@@ -19,7 +20,7 @@ train:
   epochs: null
   steps: 3500
   batch_size: 16
-  lr: 5.0e-4
+  lr: 1.0e-3
   log_every: 20
   val_every: 1000
   ckpt_every: 500

@@ -71,18 +71,23 @@ class SDFDecoder(nn.Module):
         num_parts: int = NUM_PARTS,
         sdf_scale: float = 0.1,
         xyz_scale: float = 1.0,
+        fourier_bands: int = 0,
     ):
         super().__init__()
+        # Optional Fourier features of the (scaled) query point: [x, sin(2^k pi x),
+        # cos(2^k pi x)] for k < fourier_bands; 0 keeps the paper's plain xyz input.
+        self.fourier_bands = int(fourier_bands)
         # Query coordinates are multiplied by ``xyz_scale`` before entering the MLP:
         # GF coordinates (~±0.3 around a grasp) are small next to the latent's
         # entries, and a larger input scale lets thin parts (fingers) be fitted in
         # far fewer steps (measured: CPU preset, see docs/MODEL_CARD.md).
         self.xyz_scale = float(xyz_scale)
-        in_dim = latent_dim + 3
+        self.xyz_dim = 3 + 6 * self.fourier_bands
+        in_dim = latent_dim + self.xyz_dim
         skip_width = 2 * width if skip_width is None else skip_width
         self.skip_layer = skip_layer if 0 < skip_layer < num_layers else -1
         if self.skip_layer > 0 and skip_width - in_dim <= 0:
-            raise ValueError(f"skip_width {skip_width} must exceed latent_dim + 3 = {in_dim}")
+            raise ValueError(f"skip_width {skip_width} must exceed latent + xyz dims = {in_dim}")
         self.sdf_scale = float(sdf_scale)
         self.dropout = nn.Dropout(dropout)
         self.actvn = nn.ReLU()
@@ -95,6 +100,16 @@ class SDFDecoder(nn.Module):
         self.layers = nn.ModuleList(layers)
         self.sdf_head = nn.Linear(width, num_sdf)
         self.part_head = nn.Linear(width, num_parts) if num_parts > 0 else None
+
+    def encode_points(self, query_points: torch.Tensor) -> torch.Tensor:
+        """(..., 3) GF points -> (..., xyz_dim) decoder input features."""
+        xyz = query_points * self.xyz_scale
+        if self.fourier_bands == 0:
+            return xyz
+        freqs = (2.0 ** torch.arange(self.fourier_bands, dtype=xyz.dtype, device=xyz.device)
+                 ) * torch.pi
+        angles = (xyz[..., None, :] * freqs[:, None]).flatten(-2)
+        return torch.cat([xyz, torch.sin(angles), torch.cos(angles)], dim=-1)
 
     def forward(
         self, query_points: torch.Tensor, latent: torch.Tensor
@@ -112,7 +127,7 @@ class SDFDecoder(nn.Module):
         part_logits : (B, Q, num_parts) float or None
         """
         b, q, _ = query_points.shape
-        xyz = query_points * self.xyz_scale
+        xyz = self.encode_points(query_points)
         inp = torch.cat([latent[:, None, :].expand(-1, q, -1), xyz], dim=2)
         inp = inp.reshape(b * q, -1)
         x = inp
@@ -190,6 +205,7 @@ def build_decoder(latent_dim: int, cfg: Mapping[str, Any]) -> nn.Module:
         "num_parts": int(cfg.get("num_parts", NUM_PARTS)),
         "sdf_scale": float(cfg.get("sdf_scale", 0.1)),
         "xyz_scale": float(cfg.get("xyz_scale", 1.0)),
+        "fourier_bands": int(cfg.get("fourier_bands", 0)),
     }
     branches = int(cfg.get("branches", 1))
     if branches == 1:

@@ -59,29 +59,31 @@ class _BranchEvaluator:
         z = latent.reshape(1, d).float()
         with torch.no_grad():
             w0 = branch.layers[0].weight.float()
-            scale = float(getattr(branch, "xyz_scale", 1.0))
-            self.first_xyz = (w0[:, d:].T * scale).contiguous()  # (3, width)
+            # Per-point input features (scaled xyz, optional Fourier features).
+            self.encode = getattr(branch, "encode_points", lambda p: p)
+            self.first_xyz = w0[:, d:].T.contiguous()  # (xyz_dim, width)
             self.first_const = z @ w0[:, :d].T + branch.layers[0].bias.float()
             self.skip = int(branch.skip_layer)
             self.weights = [(layer.weight.detach(), layer.bias.detach())
                             for layer in branch.layers]
             if self.skip > 0:
                 ws = self.weights[self.skip][0].float()
-                hidden = ws.shape[1] - d - 3
+                hidden = ws.shape[1] - d - self.first_xyz.shape[0]
                 self.skip_hidden = ws[:, :hidden]
-                self.skip_xyz = (ws[:, hidden + d:].T * scale).contiguous()
+                self.skip_xyz = ws[:, hidden + d:].T.contiguous()
                 self.skip_const = (z @ ws[:, hidden:hidden + d].T
                                    + self.weights[self.skip][1].float())
 
     def __call__(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None."""
-        x = torch.relu(points @ self.first_xyz + self.first_const)
+        feats = self.encode(points.float())
+        x = torch.relu(feats @ self.first_xyz + self.first_const)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             for i in range(1, len(self.weights)):
                 w, b = self.weights[i]
                 if i == self.skip:
                     pre = torch.nn.functional.linear(x, self.skip_hidden)
-                    x = torch.relu(pre.float() + points @ self.skip_xyz + self.skip_const)
+                    x = torch.relu(pre.float() + feats @ self.skip_xyz + self.skip_const)
                 else:
                     x = torch.relu(torch.nn.functional.linear(x, w, b))
             sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x).float())
