@@ -97,7 +97,9 @@ class Camera:
         K = np.array(
             [[fy, 0.0, (width - 1) / 2.0], [0.0, fy, (height - 1) / 2.0], [0.0, 0.0, 1.0]]
         )
-        T = _look_at(np.asarray(eye, float), np.asarray(target, float), np.asarray(up, float))
+        from model.geometry.transforms import look_at
+
+        T = look_at(np.asarray(eye, float), np.asarray(target, float), np.asarray(up, float))
         return cls(K=K, T_world_to_cam=T, width=width, height=height, near=near, far=far)
 
     def project(self, points: ArrayLike) -> NDArray[np.float64]:
@@ -106,21 +108,6 @@ class Camera:
         cam = points @ self.T_world_to_cam[:3, :3].T + self.T_world_to_cam[:3, 3]
         uvw = cam @ np.asarray(self.K, dtype=np.float64).T
         return uvw[:, :2] / uvw[:, 2:3]
-
-
-def _look_at(eye: NDArray[np.float64], target: NDArray[np.float64], up: NDArray[np.float64]):
-    try:
-        from model.geometry.transforms import look_at
-    except ImportError:  # transforms not available: same maths, kept private
-        forward = (target - eye) / np.linalg.norm(target - eye)
-        right = np.cross(forward, up)
-        right /= np.linalg.norm(right)
-        down = np.cross(forward, right)
-        T = np.eye(4)
-        T[:3, :3] = np.stack([right, down, forward])
-        T[:3, 3] = -T[:3, :3] @ eye
-        return T
-    return look_at(eye, target, up)
 
 
 def opengl_matrices(camera: Camera) -> tuple[list[float], list[float]]:
