@@ -124,6 +124,8 @@ class GraspShardDataset(Dataset):
         Use only the first ``max_grasps`` grasps (e.g. a fixed validation subset).
     cache_shards : int
         Loaded (compressed) shards kept in memory per process.
+    with_frame : bool
+        Also return the hand's root frame in the GF frame (hand-frame decoders).
 
     Notes
     -----
@@ -131,7 +133,9 @@ class GraspShardDataset(Dataset):
     ``query_points`` (Q, 3), ``hand_sdf`` (Q,), ``object_sdf`` (Q,) float32 GF frame / GF
     units; ``hand_part`` (Q,) int64 with −1 far from the hand; with ``with_params``
     ``global_orient`` (3,) axis-angle, ``hand_pose`` (45,), ``betas`` (10,),
-    ``transl`` (3,) **metres**; and ``index`` () int64.
+    ``transl`` (3,) **metres**; with ``with_frame`` ``hand_rotation`` (3, 3) (global
+    orientation as a matrix) and ``wrist`` (3,) (wrist joint, GF units), rotated with the
+    scene; and ``index`` () int64.
     """
 
     def __init__(
@@ -146,6 +150,7 @@ class GraspShardDataset(Dataset):
         with_params: bool = False,
         max_grasps: int | None = None,
         cache_shards: int = 2,
+        with_frame: bool = False,
     ):
         self.root = Path(root)
         self.split = split
@@ -155,10 +160,11 @@ class GraspShardDataset(Dataset):
         self.rotate = bool(rotate)
         self.seed = int(seed)
         self.with_params = bool(with_params)
+        self.with_frame = bool(with_frame)
         self.epoch = 0
         self.cache_shards = max(int(cache_shards), 1)
         self.keys = CLOUD_KEYS + (FIELD_KEYS if self.queries_per_grasp > 0 else ())
-        self.keys += PARAM_KEYS if self.with_params else ()
+        self.keys += PARAM_KEYS if self.with_params or self.with_frame else ()
         self.paths = shard_paths(self.root, split)
         if not self.paths:
             raise FileNotFoundError(f"no {split} shards under {self.root / 'shards'}")
@@ -220,6 +226,11 @@ class GraspShardDataset(Dataset):
             item["hand_part"] = torch.from_numpy(part)
         if self.with_params:
             item.update(self._params(arr, g, rot))
+        if self.with_frame:
+            orient = Rotation.from_rotvec(np.asarray(arr["global_orient"][g], dtype=np.float64))
+            wrist = np.asarray(arr["hand_joints"][g][0], dtype=np.float64)
+            item["hand_rotation"] = torch.from_numpy((rot @ orient.as_matrix()).astype(np.float32))
+            item["wrist"] = torch.from_numpy((rot @ wrist * GF_SCALE).astype(np.float32))
         return item
 
     @staticmethod

@@ -51,16 +51,18 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
 
     torch.manual_seed(seed)
     net = load_checkpoint(checkpoint).model.eval()
+    has_frame = bool(getattr(net, "has_frame", False))
     ds = GraspShardDataset(data, split, queries_per_grasp=8192, object_points=1024,
-                           hand_points=1024, rotate=False, seed=seed, max_grasps=max_grasps)
+                           hand_points=1024, rotate=False, seed=seed, max_grasps=max_grasps,
+                           with_frame=has_frame)
     delta = 0.01 * GF_SCALE
     l1_h, l1_o, correct, total = [], [], 0, 0
     with torch.no_grad():
         for i in range(len(ds)):
             item = ds[i]
             obj = item["object_points"][None]
-            mu, _ = net.encode(obj, item["hand_points"][None])
-            latent = torch.cat([mu, net.encode_object(obj)], dim=1)
+            frame = (item["hand_rotation"][None], item["wrist"][None]) if has_frame else None
+            latent = net.posterior_latent(obj, item["hand_points"][None], frame)
             out = net.decode(item["query_points"][None], latent)
             gt_h, gt_o = item["hand_sdf"], item["object_sdf"]
             near_h = gt_h.abs() < delta

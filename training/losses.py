@@ -148,6 +148,24 @@ def contact_loss(pred_hand: torch.Tensor, pred_object: torch.Tensor,
     return (term * near).sum() / near.sum().clamp_min(1.0)
 
 
+def frame_loss(rotation: torch.Tensor, wrist: torch.Tensor, target_rotation: torch.Tensor,
+               target_wrist: torch.Tensor, reach: float = 0.1 * GF_SCALE) -> torch.Tensor:
+    """Hand-frame error as a distance: mean over the wrist and three points ``reach`` along
+    the frame's axes of their distance under the predicted vs the true frame (GF units).
+
+    Parameters
+    ----------
+    rotation, target_rotation : (B, 3, 3) float
+    wrist, target_wrist : (B, 3) float, GF units
+    reach : float
+        GF units (default 10 cm, about the palm-to-fingertip scale).
+    """
+    anchors = torch.cat([torch.zeros(1, 3), torch.eye(3) * reach]).to(rotation)  # (4, 3)
+    pred = anchors @ rotation.transpose(1, 2) + wrist[:, None, :]
+    true = anchors @ target_rotation.transpose(1, 2) + target_wrist[:, None, :]
+    return (pred - true).norm(dim=-1).mean()
+
+
 def hand_parameter_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor]
                         ) -> torch.Tensor:
     """Baseline: mean squared error on ``hand_pose`` (rad) and ``betas``."""

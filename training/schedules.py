@@ -54,13 +54,16 @@ def loss_weights(step: int, total_steps: int, losses: Mapping[str, Any]) -> dict
     Returns
     -------
     dict
-        ``kl``, ``part``, ``penetration``, ``contact`` weights and ``mask`` (1.0 while the
-        other-mesh mask is on: until the contact loss starts, or always without one).
+        ``kl``, ``part``, ``penetration``, ``contact`` weights, ``mask`` (1.0 while the
+        other-mesh mask is on: until the contact loss starts, or always without one), and
+        for hand-frame fields ``frame`` (frame prior reconstruction, constant) and
+        ``frame_kl`` (its KL, annealed like ``kl`` to ``losses.frame.kl``).
     """
     kl = losses.get("kl", {})
     part = losses.get("part", {})
     pen = losses.get("penetration", {})
     con = losses.get("contact", {})
+    frame = losses.get("frame", {})
     contact_w = switch_weight(step, total_steps, float(con.get("weight", 0.0)), con.get("start"))
     mask_on = bool(losses.get("mask_other_mesh", True)) and contact_w == 0.0
     return {
@@ -71,4 +74,7 @@ def loss_weights(step: int, total_steps: int, losses: Mapping[str, Any]) -> dict
                                      pen.get("start")),
         "contact": contact_w,
         "mask": 1.0 if mask_on else 0.0,
+        "frame": float(frame.get("weight", 0.1)),
+        "frame_kl": kl_weight(step, total_steps, float(frame.get("kl", 1e-3)),
+                              float(kl.get("start", 1 / 6)), float(kl.get("ramp", 1 / 6))),
     }

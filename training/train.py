@@ -123,6 +123,7 @@ class Trainer:
             "object_points": int(dcfg["object_points"]),
             "hand_points": int(dcfg["hand_points"]),
             "with_params": is_baseline,
+            "with_frame": bool(self.config["model"].get("decoder", {}).get("hand_frame", False)),
         }
         self.train_set = GraspShardDataset(self.data, "train", rotate=bool(dcfg.get("rotate")),
                                            seed=self.seed, **common)
@@ -197,8 +198,9 @@ class Trainer:
             if self.kind == "baseline":
                 out = model(batch["object_points"], batch["hand_points"], sample_posterior=train)
             else:
+                frame = (batch["hand_rotation"], batch["wrist"]) if "wrist" in batch else None
                 out = model(batch["object_points"], batch["hand_points"], batch["query_points"],
-                            sample_posterior=train)
+                            sample_posterior=train, frame=frame)
         out = {k: v.float() for k, v in out.items()}
         terms: dict[str, torch.Tensor] = {"kl": L.kl_divergence(out["mu"], out["log_std"])}
         lcfg = self.config["losses"]
@@ -216,6 +218,12 @@ class Trainer:
                                         batch["object_sdf"], self.delta, bool(weights["mask"]))
             terms.update(rec)
             total = rec["hand"] + rec["object"]
+            if "frame_wrist" in out:  # the frame prior's reconstruction of the true frame
+                terms["frame"] = L.frame_loss(out["frame_rotation"], out["frame_wrist"],
+                                              batch["hand_rotation"], batch["wrist"])
+                terms["frame_kl"] = L.kl_divergence(out["frame_mu"], out["frame_log_std"])
+                total = (total + weights["frame"] * terms["frame"]
+                         + weights["frame_kl"] * terms["frame_kl"])
             if "part_logits" in out:
                 terms["part"] = L.part_cross_entropy(out["part_logits"], batch["hand_part"])
                 total = total + weights["part"] * terms["part"]
@@ -329,8 +337,8 @@ class Trainer:
                 continue
             v = float(value.detach())
             # SDF / vertex terms are GF units; report metres as well.
-            rec[f"{key}_m" if key in ("hand", "object", "vertices") else key] = (
-                v / GF_SCALE if key in ("hand", "object", "vertices") else v)
+            metric = key in ("hand", "object", "vertices", "frame")
+            rec[f"{key}_m" if metric else key] = v / GF_SCALE if metric else v
         rec.update({f"w_{k}": v for k, v in weights.items()})
         rec["lr"] = self.optimizer.param_groups[0]["lr"]
         rec["grasps_per_s"] = rate
@@ -374,6 +382,8 @@ class Trainer:
                     result[f"val_{key}_unmasked_m"] = mean[f"{key}_unmasked"] / GF_SCALE
                 if "part_acc" in mean:
                     result["val_part_acc"] = mean["part_acc"]
+                if "frame" in mean:  # distance of hand-sized points, metres
+                    result["val_frame_m"] = mean["frame"] / GF_SCALE
             result["val_kl"] = mean["kl"]
             self._log({"step": self.step, "event": "val", **result})
             if result["val_loss"] < self.best_val:

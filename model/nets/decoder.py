@@ -72,8 +72,12 @@ class SDFDecoder(nn.Module):
         sdf_scale: float = 0.1,
         xyz_scale: float = 1.0,
         fourier_bands: int = 0,
+        point_sets: int = 1,
     ):
         super().__init__()
+        # ``point_sets`` 3-vectors per query (e.g. the GF-frame point and the same point in
+        # the predicted hand frame), each encoded alike and concatenated.
+        self.point_sets = int(point_sets)
         # Optional Fourier features of the (scaled) query point: [x, sin(2^k pi x),
         # cos(2^k pi x)] for k < fourier_bands; 0 keeps the paper's plain xyz input.
         self.fourier_bands = int(fourier_bands)
@@ -82,7 +86,7 @@ class SDFDecoder(nn.Module):
         # entries, and a larger input scale lets thin parts (fingers) be fitted in
         # far fewer steps (measured: CPU preset, see docs/MODEL_CARD.md).
         self.xyz_scale = float(xyz_scale)
-        self.xyz_dim = 3 + 6 * self.fourier_bands
+        self.xyz_dim = self.point_sets * (3 + 6 * self.fourier_bands)
         in_dim = latent_dim + self.xyz_dim
         skip_width = 2 * width if skip_width is None else skip_width
         self.skip_layer = skip_layer if 0 < skip_layer < num_layers else -1
@@ -102,14 +106,16 @@ class SDFDecoder(nn.Module):
         self.part_head = nn.Linear(width, num_parts) if num_parts > 0 else None
 
     def encode_points(self, query_points: torch.Tensor) -> torch.Tensor:
-        """(..., 3) GF points -> (..., xyz_dim) decoder input features."""
+        """(..., 3 * point_sets) GF points -> (..., xyz_dim) decoder input features."""
         xyz = query_points * self.xyz_scale
         if self.fourier_bands == 0:
             return xyz
+        sets = xyz.reshape(*xyz.shape[:-1], self.point_sets, 3)
         freqs = (2.0 ** torch.arange(self.fourier_bands, dtype=xyz.dtype, device=xyz.device)
                  ) * torch.pi
-        angles = (xyz[..., None, :] * freqs[:, None]).flatten(-2)
-        return torch.cat([xyz, torch.sin(angles), torch.cos(angles)], dim=-1)
+        angles = (sets[..., None, :] * freqs[:, None]).flatten(-2)
+        feats = torch.cat([sets, torch.sin(angles), torch.cos(angles)], dim=-1)
+        return feats.flatten(-2)
 
     def forward(
         self, query_points: torch.Tensor, latent: torch.Tensor
@@ -118,7 +124,7 @@ class SDFDecoder(nn.Module):
 
         Parameters
         ----------
-        query_points : (B, Q, 3) float, GF frame
+        query_points : (B, Q, 3 * point_sets) float, GF frame (GF units)
         latent : (B, latent_dim) float
 
         Returns
@@ -140,7 +146,80 @@ class SDFDecoder(nn.Module):
         return sdf.reshape(b, q, -1), parts
 
 
-class GraspFieldDecoder(nn.Module):
+class HandFrameHead(nn.Module):
+    """Reads the hand's wrist frame from 9 entries of the decoder latent (no parameters).
+
+    The frame is the hand model's root frame: ``x_gf = R @ x_local + p`` with ``R`` the
+    global orientation and ``p`` the wrist joint, both in the GF frame. The latent holds
+    it as ``[p (3, GF units), first two columns of R (6)]`` at ``offset`` (see
+    :func:`frame_vector`); :meth:`forward` turns it back into ``(R, p)`` by Gram–Schmidt.
+    Decoders with ``hand_frame`` evaluate the hand SDF at ``x_local = R^T (x_gf - p)`` as
+    well as at ``x_gf``, so the hand branch sees every hand in one canonical space and
+    only has to learn articulation and shape, not every placement around every object
+    (measured: docs/MODEL_CARD.md).
+
+    Parameters
+    ----------
+    offset : int
+        Index of the frame's first entry in the latent.
+    """
+
+    def __init__(self, offset: int):
+        super().__init__()
+        self.offset = int(offset)
+
+    def forward(self, latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """latent (B, latent_dim) -> rotation (B, 3, 3), wrist (B, 3) GF units."""
+        f = latent[:, self.offset:self.offset + FRAME_DIM].float()
+        return rot6d_columns_to_matrix(f[:, 3:9]), f[:, :3]
+
+
+FRAME_DIM = 9
+"""Width of a hand frame as a vector: wrist (3) and two rotation columns (6)."""
+
+
+def rot6d_columns_to_matrix(rot6d: torch.Tensor) -> torch.Tensor:
+    """(B, 6) two (unnormalised) rotation columns -> (B, 3, 3) rotation by Gram–Schmidt."""
+    a1, a2 = rot6d[:, :3], rot6d[:, 3:6]
+    b1 = nn.functional.normalize(a1, dim=-1)
+    b2 = nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
+    return torch.stack([b1, b2, torch.cross(b1, b2, dim=-1)], dim=-1)
+
+
+def frame_vector(rotation: torch.Tensor, wrist: torch.Tensor) -> torch.Tensor:
+    """(R (B, 3, 3), p (B, 3)) -> (B, 9) ``[p, R[:, :, 0], R[:, :, 1]]``."""
+    return torch.cat([wrist, rotation[:, :, 0], rotation[:, :, 1]], dim=-1)
+
+
+def to_hand_frame(query_points: torch.Tensor, rotation: torch.Tensor, wrist: torch.Tensor
+                  ) -> torch.Tensor:
+    """GF points (B, Q, 3) -> the same points in the hand frame ``R^T (x - p)`` (B, Q, 3)."""
+    return torch.einsum("bqi,bij->bqj", query_points - wrist[:, None, :], rotation)
+
+
+Frame = tuple[torch.Tensor, torch.Tensor]
+
+
+class _FrameMixin:
+    """Shared hand-frame handling of the one- and two-branch decoders."""
+
+    frame_head: HandFrameHead | None
+
+    def hand_frame(self, latent: torch.Tensor) -> Frame | None:
+        """Predicted ``(R (B, 3, 3), p (B, 3))`` or None for a decoder without a frame."""
+        return None if self.frame_head is None else self.frame_head(latent)
+
+    @staticmethod
+    def with_local(query_points: torch.Tensor, frame: Frame | None) -> torch.Tensor:
+        """(B, Q, 3) GF points -> (B, Q, 6) ``[x_gf, x_local]``, or unchanged without frame."""
+        if frame is None:
+            return query_points
+        local = to_hand_frame(query_points, frame[0].to(query_points.dtype),
+                              frame[1].to(query_points.dtype))
+        return torch.cat([query_points, local], dim=-1)
+
+
+class GraspFieldDecoder(nn.Module, _FrameMixin):
     """One-branch decoder: a single :class:`SDFDecoder` for both SDFs and the parts.
 
     Parameters
@@ -150,38 +229,47 @@ class GraspFieldDecoder(nn.Module):
         Forwarded to :class:`SDFDecoder` (width, num_layers, skip_layer, ...).
     """
 
-    def __init__(self, latent_dim: int, **kwargs: Any):
+    def __init__(self, latent_dim: int, hand_frame: int | None = None, **kwargs: Any):
         super().__init__()
-        self.branch = SDFDecoder(latent_dim, num_sdf=2, **kwargs)
+        self.frame_head = HandFrameHead(hand_frame) if hand_frame is not None else None
+        self.branch = SDFDecoder(latent_dim, num_sdf=2, point_sets=1 if hand_frame is None else 2,
+                                 **kwargs)
 
-    def forward(
-        self, query_points: torch.Tensor, latent: torch.Tensor
-    ) -> dict[str, torch.Tensor]:
-        """``hand_sdf``, ``object_sdf`` (B, Q) GF units and ``part_logits`` (B, Q, 6)."""
-        sdf, parts = self.branch(query_points, latent)
+    def forward(self, query_points: torch.Tensor, latent: torch.Tensor
+                ) -> dict[str, torch.Tensor]:
+        """``hand_sdf``, ``object_sdf`` (B, Q) GF units and ``part_logits`` (B, Q, 6).
+
+        With ``hand_frame`` the query points also enter in the hand frame stored in the
+        latent (:class:`HandFrameHead`).
+        """
+        frame = self.hand_frame(latent)
+        sdf, parts = self.branch(self.with_local(query_points, frame), latent)
         out = {"hand_sdf": sdf[..., 0], "object_sdf": sdf[..., 1]}
         if parts is not None:
             out["part_logits"] = parts
         return out
 
 
-class TwoBranchDecoder(nn.Module):
+class TwoBranchDecoder(nn.Module, _FrameMixin):
     """Two-branch ("2De") decoder: one :class:`SDFDecoder` per SDF.
 
     The hand branch also carries the part head. Both read the same latent. Same output
     dictionary as :class:`GraspFieldDecoder`.
     """
 
-    def __init__(self, latent_dim: int, num_parts: int = NUM_PARTS, **kwargs: Any):
+    def __init__(self, latent_dim: int, num_parts: int = NUM_PARTS,
+                 hand_frame: int | None = None, **kwargs: Any):
         super().__init__()
-        self.hand = SDFDecoder(latent_dim, num_sdf=1, num_parts=num_parts, **kwargs)
+        self.frame_head = HandFrameHead(hand_frame) if hand_frame is not None else None
+        self.hand = SDFDecoder(latent_dim, num_sdf=1, num_parts=num_parts,
+                               point_sets=1 if hand_frame is None else 2, **kwargs)
         self.object = SDFDecoder(latent_dim, num_sdf=1, num_parts=0, **kwargs)
 
-    def forward(
-        self, query_points: torch.Tensor, latent: torch.Tensor
-    ) -> dict[str, torch.Tensor]:
-        """``hand_sdf``, ``object_sdf`` (B, Q) GF units and ``part_logits`` (B, Q, 6)."""
-        hand_sdf, parts = self.hand(query_points, latent)
+    def forward(self, query_points: torch.Tensor, latent: torch.Tensor
+                ) -> dict[str, torch.Tensor]:
+        """As :meth:`GraspFieldDecoder.forward`; only the hand branch sees the hand frame."""
+        frame = self.hand_frame(latent)
+        hand_sdf, parts = self.hand(self.with_local(query_points, frame), latent)
         object_sdf, _ = self.object(query_points, latent)
         out = {"hand_sdf": hand_sdf[..., 0], "object_sdf": object_sdf[..., 0]}
         if parts is not None:
@@ -189,11 +277,14 @@ class TwoBranchDecoder(nn.Module):
         return out
 
 
-def build_decoder(latent_dim: int, cfg: Mapping[str, Any]) -> nn.Module:
+def build_decoder(latent_dim: int, cfg: Mapping[str, Any], hand_frame: int | None = None
+                  ) -> nn.Module:
     """Build a decoder from a ``model.decoder`` config section.
 
     Keys: ``branches`` (1 or 2), ``width``, ``num_layers``, ``skip_layer``, ``skip_width``,
-    ``dropout``, ``weight_norm``, ``num_parts``, ``sdf_scale``, ``xyz_scale``.
+    ``dropout``, ``weight_norm``, ``num_parts``, ``sdf_scale``, ``xyz_scale``,
+    ``fourier_bands``. ``hand_frame``: offset of a hand frame in the latent
+    (:class:`HandFrameHead`); the hand branch then also gets the query point in that frame.
     """
     kwargs: dict[str, Any] = {
         "width": int(cfg.get("width", 512)),
@@ -209,7 +300,7 @@ def build_decoder(latent_dim: int, cfg: Mapping[str, Any]) -> nn.Module:
     }
     branches = int(cfg.get("branches", 1))
     if branches == 1:
-        return GraspFieldDecoder(latent_dim, **kwargs)
+        return GraspFieldDecoder(latent_dim, hand_frame=hand_frame, **kwargs)
     if branches == 2:
-        return TwoBranchDecoder(latent_dim, **kwargs)
+        return TwoBranchDecoder(latent_dim, hand_frame=hand_frame, **kwargs)
     raise ValueError(f"decoder.branches must be 1 or 2, got {branches}")

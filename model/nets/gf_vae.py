@@ -15,8 +15,11 @@ from typing import Any
 import torch
 from torch import nn
 
-from model.nets.decoder import build_decoder
+from model.nets.decoder import FRAME_DIM, build_decoder, frame_vector, to_hand_frame
+from model.nets.frame_prior import FramePrior
 from model.nets.pointnet import HandEncoder, ResnetPointnet
+
+Frame = tuple[torch.Tensor, torch.Tensor]
 
 
 class GraspingFieldVAE(nn.Module):
@@ -29,9 +32,21 @@ class GraspingFieldVAE(nn.Module):
     hand_latent_dim : int
         Hand latent width (256).
     encoder : mapping
-        ``hidden_dim`` (256: point features 512 wide) and ``num_blocks`` (5).
+        ``hidden_dim`` (256: point features 512 wide), ``num_blocks`` (5) and
+        ``log_std_offset`` (0; see :class:`model.nets.pointnet.HandEncoder`).
     decoder : mapping
-        See :func:`model.nets.decoder.build_decoder`.
+        See :func:`model.nets.decoder.build_decoder`; ``hand_frame: true`` makes this a
+        hand-frame field (below).
+    frame_prior : mapping, optional
+        ``latent_dim`` (16) and ``hidden`` (256) of the :class:`FramePrior`.
+
+    Notes
+    -----
+    Hand-frame fields put the hand's root frame (wrist and orientation, GF frame) into the
+    decoder latent, ``[z_hand, frame (9), c]``: the hand encoder reads the hand points in
+    that frame, the hand branch evaluates queries in it, and a :class:`FramePrior` learns
+    ``p(frame | object)`` to draw it at inference. Training therefore needs the true frame
+    (``frame=`` of :meth:`forward`); :meth:`sample_latent` draws it from the prior.
     """
 
     def __init__(
@@ -40,6 +55,7 @@ class GraspingFieldVAE(nn.Module):
         hand_latent_dim: int = 256,
         encoder: Mapping[str, Any] | None = None,
         decoder: Mapping[str, Any] | None = None,
+        frame_prior: Mapping[str, Any] | None = None,
     ):
         super().__init__()
         encoder = dict(encoder or {})
@@ -47,10 +63,18 @@ class GraspingFieldVAE(nn.Module):
         blocks = int(encoder.get("num_blocks", 5))
         self.object_dim = object_dim
         self.hand_latent_dim = hand_latent_dim
-        self.latent_dim = object_dim + hand_latent_dim
+        decoder = dict(decoder or {})
+        self.has_frame = bool(decoder.pop("hand_frame", False))
+        self.frame_dim = FRAME_DIM if self.has_frame else 0
+        self.latent_dim = object_dim + hand_latent_dim + self.frame_dim
         self.object_encoder = ResnetPointnet(object_dim, hidden, num_blocks=blocks)
-        self.hand_encoder = HandEncoder(hand_latent_dim, object_dim, hidden, num_blocks=blocks)
-        self.decoder = build_decoder(self.latent_dim, decoder or {})
+        self.hand_encoder = HandEncoder(hand_latent_dim, object_dim, hidden, num_blocks=blocks,
+                                        log_std_offset=float(encoder.get("log_std_offset", 0.0)))
+        self.decoder = build_decoder(self.latent_dim, decoder,
+                                     hand_frame=hand_latent_dim if self.has_frame else None)
+        fp = dict(frame_prior or {})
+        self.frame_prior = FramePrior(object_dim, int(fp.get("latent_dim", 16)),
+                                      int(fp.get("hidden", 256))) if self.has_frame else None
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> GraspingFieldVAE:
@@ -60,6 +84,7 @@ class GraspingFieldVAE(nn.Module):
             hand_latent_dim=int(cfg.get("hand_latent_dim", 256)),
             encoder=cfg.get("encoder"),
             decoder=cfg.get("decoder"),
+            frame_prior=cfg.get("frame_prior"),
         )
 
     def encode_object(self, object_points: torch.Tensor) -> torch.Tensor:
@@ -76,19 +101,47 @@ class GraspingFieldVAE(nn.Module):
         return self.object_encoder(object_points)
 
     def encode(
-        self, object_points: torch.Tensor, hand_points: torch.Tensor
+        self, object_points: torch.Tensor, hand_points: torch.Tensor, frame: Frame | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Hand posterior given both point clouds.
 
         Parameters
         ----------
         object_points, hand_points : (B, N, 3) float, GF frame
+        frame : (R (B, 3, 3), wrist (B, 3) GF units)
+            The hand's root frame; required by hand-frame fields (the hand points are
+            encoded in it), ignored otherwise.
 
         Returns
         -------
         mu, log_std : (B, hand_latent_dim) float each
         """
-        return self.hand_encoder(hand_points, self.encode_object(object_points))
+        return self._encode_hand(hand_points, self.encode_object(object_points), frame)
+
+    def _encode_hand(self, hand_points: torch.Tensor, object_code: torch.Tensor,
+                     frame: Frame | None) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.has_frame:
+            if frame is None:
+                raise ValueError("a hand-frame field needs the hand frame (R, wrist) to encode")
+            hand_points = to_hand_frame(hand_points, frame[0], frame[1])
+        return self.hand_encoder(hand_points, object_code)
+
+    def posterior_latent(self, object_points: torch.Tensor, hand_points: torch.Tensor,
+                         frame: Frame | None = None) -> torch.Tensor:
+        """Decoder latent of the posterior mean (reconstruction of a known grasp).
+
+        Same inputs as :meth:`encode`; returns (B, latent_dim).
+        """
+        code = self.encode_object(object_points)
+        mu, _ = self._encode_hand(hand_points, code, frame)
+        return self._latent(mu, code, frame)
+
+    def _latent(self, z: torch.Tensor, code: torch.Tensor, frame: Frame | None) -> torch.Tensor:
+        parts = [z]
+        if self.has_frame:
+            assert frame is not None
+            parts.append(frame_vector(frame[0], frame[1]).to(z))
+        return torch.cat(parts + [code], dim=1)
 
     def sample_latent(self, object_code: torch.Tensor, num: int, seed: int) -> torch.Tensor:
         """Decoder latents with the hand part drawn from the prior N(0, I).
@@ -106,13 +159,18 @@ class GraspingFieldVAE(nn.Module):
         -------
         (B * num, latent_dim) float
             Object-major: rows ``i * num ... (i + 1) * num - 1`` belong to object ``i``;
-            columns ``[z_hand, object_code]``.
+            columns ``[z_hand, object_code]`` (hand-frame fields: ``[z_hand, frame,
+            object_code]`` with the frame drawn from the :class:`FramePrior`).
         """
         gen = torch.Generator(device="cpu").manual_seed(int(seed))
         b = object_code.shape[0]
         z = torch.randn(b * num, self.hand_latent_dim, generator=gen, dtype=torch.float32)
         z = z.to(device=object_code.device, dtype=object_code.dtype)
-        return torch.cat([z, object_code.repeat_interleave(num, dim=0)], dim=1)
+        codes = object_code.repeat_interleave(num, dim=0)
+        if self.frame_prior is None:
+            return torch.cat([z, codes], dim=1)
+        frame = self.frame_prior.sample(codes, gen).to(z)
+        return torch.cat([z, frame, codes], dim=1)
 
     def decode(self, query_points: torch.Tensor, latent: torch.Tensor) -> dict[str, torch.Tensor]:
         """Evaluate the field.
@@ -135,6 +193,7 @@ class GraspingFieldVAE(nn.Module):
         hand_points: torch.Tensor,
         query_points: torch.Tensor,
         sample_posterior: bool = True,
+        frame: Frame | None = None,
     ) -> dict[str, torch.Tensor]:
         """Training pass: encode both clouds, reparameterise, decode.
 
@@ -144,16 +203,31 @@ class GraspingFieldVAE(nn.Module):
         query_points : (B, Q, 3) float, GF frame
         sample_posterior : bool
             Draw ``z = mu + exp(log_std) * eps`` (global torch RNG); False uses ``mu``.
+        frame : (R (B, 3, 3), wrist (B, 3) GF units), optional
+            The true hand frame; required by hand-frame fields.
 
         Returns
         -------
         dict
-            The :meth:`decode` outputs plus ``mu``, ``log_std`` (B, hand_latent_dim).
+            The :meth:`decode` outputs plus ``mu``, ``log_std`` (B, hand_latent_dim);
+            hand-frame fields also ``frame_rotation`` (B, 3, 3), ``frame_wrist`` (B, 3):
+            the frame prior's reconstruction of the true frame, and its posterior
+            ``frame_mu``, ``frame_log_std``.
         """
         object_code = self.encode_object(object_points)
-        mu, log_std = self.hand_encoder(hand_points, object_code)
+        mu, log_std = self._encode_hand(hand_points, object_code, frame)
         z = mu + torch.exp(log_std) * torch.randn_like(mu) if sample_posterior else mu
-        out = dict(self.decode(query_points, torch.cat([z, object_code], dim=1)))
+        out = dict(self.decode(query_points, self._latent(z, object_code, frame)))
         out["mu"] = mu
         out["log_std"] = log_std
+        if self.frame_prior is not None:
+            assert frame is not None
+            fmu, fls = self.frame_prior.encode(frame_vector(frame[0], frame[1]), object_code)
+            u = fmu + torch.exp(fls) * torch.randn_like(fmu) if sample_posterior else fmu
+            rec = self.frame_prior.decode(u, object_code)
+            out["frame_rotation"] = torch.stack([rec[:, 3:6], rec[:, 6:9],
+                                                 torch.cross(rec[:, 3:6], rec[:, 6:9], dim=-1)],
+                                                dim=-1)
+            out["frame_wrist"] = rec[:, :3]
+            out["frame_mu"], out["frame_log_std"] = fmu, fls
         return out

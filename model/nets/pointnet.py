@@ -122,11 +122,17 @@ class HandEncoder(nn.Module):
         Width of the object code it is conditioned on.
     hidden_dim, num_blocks : int
         As in :class:`ResnetPointnet`.
+    log_std_offset : float
+        Added to the raw log-std output. 0 starts the posterior at std ≈ 1, whose noise
+        hides ``mu`` from the decoder for the first hundreds of steps; −3 (std ≈ 0.05)
+        lets a short run use the latent from the start (measured: docs/MODEL_CARD.md).
     """
 
-    def __init__(self, latent_dim: int, object_dim: int, hidden_dim: int, num_blocks: int = 5):
+    def __init__(self, latent_dim: int, object_dim: int, hidden_dim: int, num_blocks: int = 5,
+                 log_std_offset: float = 0.0):
         super().__init__()
         self.latent_dim = latent_dim
+        self.log_std_offset = float(log_std_offset)
         self.net = ResnetPointnet(
             c_dim=2 * latent_dim, hidden_dim=hidden_dim, cond_dim=object_dim, num_blocks=num_blocks
         )
@@ -146,4 +152,4 @@ class HandEncoder(nn.Module):
         mu, log_std : (B, latent_dim) float each
         """
         out = self.net(hand_points, object_code)
-        return out[:, : self.latent_dim], out[:, self.latent_dim :]
+        return out[:, : self.latent_dim], out[:, self.latent_dim :] + self.log_std_offset

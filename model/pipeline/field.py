@@ -97,11 +97,23 @@ def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
     decoder = getattr(net, "decoder", None)
     if decoder is None or getattr(decoder, "training", False):
         return None
+    frame = None
+    if getattr(decoder, "frame_head", None) is not None:
+        with torch.no_grad():
+            rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())
+        frame = (rot[0], wrist[0])
+
+    def with_local(points: torch.Tensor) -> torch.Tensor:
+        """[x_gf, x_local] for hand-frame decoders (see HandFrameHead), else x_gf."""
+        if frame is None:
+            return points
+        return torch.cat([points, (points - frame[1]) @ frame[0]], dim=1)
+
     if hasattr(decoder, "branch") and hasattr(decoder.branch, "layers"):
         branch = _BranchEvaluator(decoder.branch, latent, bf16)
 
         def one(points: torch.Tensor) -> dict[str, torch.Tensor]:
-            sdf, parts = branch(points)
+            sdf, parts = branch(with_local(points))
             out = {"hand_sdf": sdf[:, 0], "object_sdf": sdf[:, 1]}
             if parts is not None:
                 out["part_logits"] = parts
@@ -113,7 +125,7 @@ def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
         obj = _BranchEvaluator(decoder.object, latent, bf16)
 
         def two(points: torch.Tensor) -> dict[str, torch.Tensor]:
-            hand_sdf, parts = hand(points)
+            hand_sdf, parts = hand(with_local(points))
             out = {"hand_sdf": hand_sdf[:, 0], "object_sdf": obj(points)[0][:, 0]}
             if parts is not None:
                 out["part_logits"] = parts

@@ -73,3 +73,16 @@ def test_params_rotate_consistently(fake_dataset: Path) -> None:
     assert "query_points" not in plain
     with pytest.raises(FileNotFoundError):
         GraspShardDataset(fake_dataset, "test")
+
+
+def test_frames_follow_the_rotation_augmentation(fake_dataset: Path) -> None:
+    """The hand, expressed in its own frame, is the same with and without rotation."""
+    kw = {"queries_per_grasp": 64, "object_points": 32, "hand_points": 32, "with_frame": True}
+    plain = GraspShardDataset(fake_dataset, "train", rotate=False, **kw)[1]
+    rotated = GraspShardDataset(fake_dataset, "train", rotate=True, **kw)[1]
+    for item in (plain, rotated):
+        r = item["hand_rotation"]
+        assert torch.allclose(r.T @ r, torch.eye(3), atol=1e-5)
+    local = [(it["hand_points"] - it["wrist"]) @ it["hand_rotation"] for it in (plain, rotated)]
+    assert torch.allclose(local[0], local[1], atol=1e-4)
+    assert not torch.allclose(plain["wrist"], rotated["wrist"])

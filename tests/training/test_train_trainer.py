@@ -116,3 +116,24 @@ def test_cli_train_command(fake_dataset: Path, tiny_preset: Path, tmp_path: Path
     assert res.exit_code == 0, res.output
     meta = load_checkpoint(tmp_path / "cli" / "last.safetensors").metadata
     assert meta["training_steps"] == 2 and meta["config"]["train"]["lr"] == 0.01
+
+
+def test_hand_frame_field_trains_and_resumes_bit_exact(fake_dataset: Path, tiny_preset: Path,
+                                                       tmp_path: Path) -> None:
+    cfg = load_config(tiny_preset)
+    cfg["model"]["decoder"]["hand_frame"] = True
+    cfg["model"]["frame_prior"] = {"latent_dim": 4, "hidden": 16}
+    full = Trainer(cfg, fake_dataset, tmp_path / "full", progress=False)
+    full.fit()
+    first = Trainer(cfg, fake_dataset, tmp_path / "split", progress=False)
+    first.fit(stop_at=5)
+    second = Trainer(cfg, fake_dataset, tmp_path / "split", progress=False)
+    second.fit(resume=True)
+    a, b = _state(full), _state(second)
+    assert any(k.startswith("frame_prior.") for k in a)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    records = [json.loads(x) for x in (tmp_path / "full" / "metrics.jsonl").open()]
+    logged = [r for r in records if "frame_m" in r]
+    assert logged and all(r["frame_m"] > 0 and "frame_kl" in r for r in logged)
+    assert any("val_frame_m" in r for r in records) or any(r.get("event") == "val"
+                                                           for r in records)

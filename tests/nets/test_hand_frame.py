@@ -1,0 +1,88 @@
+"""Hand-frame grasping fields: frame layout, frame prior sampling, fast path, dataset frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from model.nets.decoder import HandFrameHead, frame_vector, to_hand_frame
+from model.nets.gf_vae import GraspingFieldVAE
+from model.pipeline.field import LatentField
+
+SMALL = {
+    "object_dim": 16,
+    "hand_latent_dim": 16,
+    "encoder": {"hidden_dim": 16, "num_blocks": 2, "log_std_offset": -3.0},
+    "decoder": {"width": 32, "num_layers": 4, "skip_layer": 2, "skip_width": 96,
+                "fourier_bands": 2, "hand_frame": True},
+    "frame_prior": {"latent_dim": 4, "hidden": 16},
+}
+
+
+def _frames(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    rot = torch.tensor(Rotation.random(n, random_state=seed).as_matrix(), dtype=torch.float32)
+    return rot, torch.randn(n, 3, generator=torch.Generator().manual_seed(seed)) * 0.3
+
+
+def test_frame_vector_round_trip_and_local_coordinates() -> None:
+    rot, wrist = _frames(5, 0)
+    latent = torch.cat([torch.randn(5, 7), frame_vector(rot, wrist), torch.randn(5, 4)], dim=1)
+    r2, w2 = HandFrameHead(offset=7)(latent)
+    assert torch.allclose(r2, rot, atol=1e-6) and torch.allclose(w2, wrist)
+    local = torch.randn(5, 10, 3)
+    world = local @ rot.transpose(1, 2) + wrist[:, None, :]
+    assert torch.allclose(to_hand_frame(world, rot, wrist), local, atol=1e-5)
+
+
+def test_hand_frame_vae_latent_layout_and_seeded_prior() -> None:
+    torch.manual_seed(0)
+    net = GraspingFieldVAE.from_config(SMALL).eval()
+    assert net.latent_dim == 16 + 9 + 16
+    obj = torch.randn(2, 64, 3) * 0.2
+    code = net.encode_object(obj)
+    a = net.sample_latent(code, 3, seed=4)
+    assert a.shape == (6, 41)
+    assert torch.equal(a, net.sample_latent(code, 3, seed=4))
+    assert not torch.equal(a, net.sample_latent(code, 3, seed=5))
+    # the frame slot holds a proper rotation (orthonormal columns)
+    r, _ = net.decoder.hand_frame(a)
+    eye = torch.eye(3).expand(6, 3, 3)
+    assert torch.allclose(r.transpose(1, 2) @ r, eye, atol=1e-5)
+    # the object code is the last block, unchanged
+    assert torch.equal(a[:, -16:], code.repeat_interleave(3, dim=0))
+
+
+def test_hand_frame_training_pass_and_posterior_latent() -> None:
+    torch.manual_seed(0)
+    net = GraspingFieldVAE.from_config(SMALL)
+    rot, wrist = _frames(2, 1)
+    obj, hand, q = torch.randn(2, 64, 3), torch.randn(2, 64, 3), torch.randn(2, 50, 3)
+    out = net(obj, hand, q, frame=(rot, wrist))
+    assert out["hand_sdf"].shape == (2, 50) and out["frame_rotation"].shape == (2, 3, 3)
+    assert out["frame_mu"].shape == (2, 4)
+    lat = net.posterior_latent(obj, hand, (rot, wrist))
+    r2, w2 = net.decoder.hand_frame(lat)
+    assert torch.allclose(r2, rot, atol=1e-5) and torch.allclose(w2, wrist, atol=1e-6)
+    # the hand encoder reads the hand in its own frame: moving hand and frame together
+    # leaves the posterior unchanged
+    extra = torch.tensor(Rotation.from_euler("z", 0.7).as_matrix(), dtype=torch.float32)
+    hand2 = hand @ extra.T + 0.1
+    frame2 = (extra @ rot, wrist @ extra.T + 0.1)
+    mu1, _ = net.encode(obj, hand, (rot, wrist))
+    mu2, _ = net.encode(obj, hand2, frame2)
+    assert torch.allclose(mu1, mu2, atol=1e-4)
+
+
+def test_fast_field_path_matches_decoder_for_hand_frame_fields() -> None:
+    for branches in (1, 2):
+        cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches}}
+        torch.manual_seed(branches)
+        net = GraspingFieldVAE.from_config(cfg).eval()
+        latent = net.sample_latent(net.encode_object(torch.randn(1, 64, 3)), 1, seed=0)[0]
+        pts = np.random.default_rng(0).normal(size=(300, 3)).astype(np.float32) * 0.3
+        fast = LatentField(net, latent, bf16=False, fast=True).evaluate(pts)
+        slow = LatentField(net, latent, bf16=False, fast=False).evaluate(pts)
+        np.testing.assert_allclose(fast.hand_sdf, slow.hand_sdf, atol=1e-6)
+        np.testing.assert_allclose(fast.object_sdf, slow.object_sdf, atol=1e-6)
+        np.testing.assert_allclose(fast.part_logits, slow.part_logits, atol=1e-5)
