@@ -98,13 +98,15 @@ async def read_body(request: Request, max_bytes: int) -> bytes:
     return b"".join(chunks)
 
 
-async def read_form(request: Request, max_bytes: int, max_fields: int = 32) -> FormData:
-    """A multipart (or urlencoded) form, at most ``max_bytes``, at most one file.
+async def read_form(request: Request, max_bytes: int, max_fields: int = 32,
+                    max_files: int = 1) -> FormData:
+    """A multipart (or urlencoded) form, at most ``max_bytes``, at most ``max_files`` files.
 
     The caller must ``await form.close()`` (spooled files).
     """
     try:
-        return await limited_request(request, max_bytes).form(max_files=1, max_fields=max_fields)
+        return await limited_request(request, max_bytes).form(max_files=max_files,
+                                                              max_fields=max_fields)
     except MultiPartException as exc:
         raise HTTPException(400, f"malformed multipart body: {exc.message}") from None
 
@@ -437,3 +439,85 @@ def principal_extents(points: np.ndarray) -> np.ndarray:
     projected = centred @ axes
     extents = projected.max(axis=0) - projected.min(axis=0)
     return np.sort(extents)[::-1]
+
+
+# -- images (POST /reconstruct) -------------------------------------------------------------
+
+IMAGE_FORMATS = {"PNG": "png", "JPEG": "jpeg", "WEBP": "webp"}
+MIN_IMAGE_SIDE = 16
+MAX_IMAGE_ASPECT = 10.0
+
+
+@dataclass
+class ImageInput:
+    """A decoded upload: ``rgb`` (H, W, 3) uint8, the file's ``format`` and original ``mode``."""
+
+    rgb: np.ndarray
+    format: str
+    mode: str
+
+
+def decode_image(data: bytes, max_pixels: int) -> ImageInput:
+    """Decode an uploaded PNG, JPEG or WebP image to RGB (CPU-bound: call in a worker job).
+
+    Rules: empty or corrupt/truncated → 400; another known format (GIF, PDF, BMP, TIFF, …)
+    → 415; more than ``max_pixels`` pixels, or a decompression bomb by PIL's limit
+    (``PIL.Image.MAX_IMAGE_PIXELS``) → 413, refused from the header before any pixel is
+    decoded; a side below :data:`MIN_IMAGE_SIDE` px or an aspect ratio above
+    :data:`MAX_IMAGE_ASPECT` → 422. Any mode (grey, palette, RGBA, CMYK, 16-bit) is
+    converted to RGB (alpha dropped); the EXIF orientation is applied; an animated image
+    uses its first frame.
+    """
+    import warnings
+
+    from PIL import Image, ImageOps, UnidentifiedImageError
+
+    if not data:
+        raise HTTPException(400, "the uploaded image is empty")
+    other = sniff(data)
+    if other is not None and other not in ("a PNG image", "a JPEG image", "a WebP image"):
+        raise HTTPException(415, f"the uploaded image is {other}; send PNG, JPEG or WebP")
+    try:
+        with warnings.catch_warnings():
+            # PIL warns above MAX_IMAGE_PIXELS and raises above twice that: refuse both.
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            image = Image.open(io.BytesIO(data), formats=list(IMAGE_FORMATS))
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        raise HTTPException(413, f"image refused as a decompression bomb: {_short(exc)}") from None
+    except UnidentifiedImageError:
+        if other is None and _image_signature(data) is not None:
+            raise HTTPException(415, f"the uploaded image is {_image_signature(data)}; send "
+                                     "PNG, JPEG or WebP") from None
+        raise HTTPException(400, "unreadable image: not a valid PNG, JPEG or WebP file") from None
+    except Exception as exc:  # truncated headers raise assorted errors
+        raise HTTPException(400, f"unreadable image: {_short(exc)}") from None
+    width, height = image.size
+    if width * height > max_pixels:
+        raise HTTPException(413, f"image of {width}×{height} = {width * height} pixels exceeds "
+                                 f"the limit of {max_pixels} (GF_MAX_IMAGE_PIXELS)")
+    if min(width, height) < MIN_IMAGE_SIDE:
+        raise HTTPException(422, f"image of {width}×{height} pixels is too small: both sides "
+                                 f"must be at least {MIN_IMAGE_SIDE} px")
+    if max(width, height) > MAX_IMAGE_ASPECT * min(width, height):
+        raise HTTPException(422, f"image of {width}×{height} pixels: aspect ratio above "
+                                 f"{MAX_IMAGE_ASPECT:g} is not a photo of a hand")
+    fmt, mode = str(image.format), str(image.mode)
+    try:
+        image.seek(0)
+        image.load()
+        image = ImageOps.exif_transpose(image)
+        rgb = np.asarray(image.convert("RGB"), dtype=np.uint8)
+    except Exception as exc:  # truncated or corrupt pixel data
+        raise HTTPException(400, f"corrupt or truncated {fmt} image: {_short(exc)}") from None
+    return ImageInput(rgb=np.ascontiguousarray(rgb), format=IMAGE_FORMATS.get(fmt, fmt), mode=mode)
+
+
+_OTHER_IMAGE_SIGNATURES = ((b"BM", "a BMP image"), (b"II*\x00", "a TIFF image"),
+                           (b"MM\x00*", "a TIFF image"), (b"\x00\x00\x01\x00", "an ICO image"))
+
+
+def _image_signature(data: bytes) -> str | None:
+    for magic, name in _OTHER_IMAGE_SIGNATURES:
+        if data.startswith(magic):
+            return name
+    return None

@@ -21,11 +21,11 @@ from fastapi.responses import JSONResponse
 
 from model import __version__
 from service.api.deps import AppState
-from service.api.routes import grasps, health, metrics, models
+from service.api.routes import grasps, health, metrics, models, reconstruct
 from service.core.config import Settings
 from service.metrics import MetricsMiddleware, ServiceMetrics
 from service.registry import GeneratorFactory, ModelRegistry, default_generator_factory
-from service.schemas import GraspJSONRequest, GraspResponse
+from service.schemas import GraspJSONRequest, GraspResponse, ReconstructResponse
 from service.workers import JobCancelled, JobTimeout, QueueFull, WorkerPool
 
 log = logging.getLogger("service")
@@ -77,7 +77,7 @@ def create_app(settings: Settings | None = None,
     app = FastAPI(title="graspfield", version=__version__, description=DESCRIPTION,
                   lifespan=lifespan)
     app.state.gf = state
-    for module in (grasps, models, health, metrics):
+    for module in (grasps, reconstruct, models, health, metrics):
         app.include_router(module.router)
     _install_error_handlers(app, state)
     app.add_middleware(MetricsMiddleware, metrics=service_metrics)
@@ -118,7 +118,7 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
         schema = get_openapi(title=app.title, version=app.version, description=app.description,
                              routes=app.routes)
         components = schema.setdefault("components", {}).setdefault("schemas", {})
-        for model in (GraspJSONRequest, GraspResponse):
+        for model in (GraspJSONRequest, GraspResponse, ReconstructResponse):
             model_schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
             components.update(model_schema.pop("$defs", {}))
             components[model.__name__] = model_schema

@@ -2,7 +2,10 @@
 
 A *generator* is anything with ``generate(object_points, num_grasps, seed, refine,
 object_mesh)`` and an
-``info`` dict (the interface of :class:`model.pipeline.generator.Generator`). The app factory
+``info`` dict (the interface of :class:`model.pipeline.generator.Generator`); an image
+checkpoint (``model.type: gf_image``) loads as a
+:class:`model.pipeline.reconstruct.Reconstructor` instead (``reconstruct(image, ...)``,
+``info["task"] == "hand_object_reconstruction"``), served by ``POST /reconstruct``. The app factory
 takes a ``generator_factory(path, hand_model_path, threads)``; production uses
 ``Generator.from_checkpoint``. Nothing here invents a model: no checkpoint, no readiness.
 """
@@ -44,11 +47,21 @@ def default_generator_factory(path: Path, hand_model_path: Path | None,
     ``hand_model_path`` (``GF_HAND_MODEL``) replaces the bundled open hand; ``threads`` is
     unused here because every worker thread sets its own torch thread count.
     """
+    from model.checkpoint import read_metadata
     from model.hand import load_hand_model
     from model.pipeline.generator import Generator
 
     hand = load_hand_model(hand_model_path) if hand_model_path is not None else None
+    if is_image_checkpoint(read_metadata(path)):
+        from model.pipeline.reconstruct import Reconstructor
+
+        return Reconstructor.from_checkpoint(path, hand=hand)  # type: ignore[return-value]
     return Generator.from_checkpoint(path, hand=hand)
+
+
+def is_image_checkpoint(metadata: dict[str, Any]) -> bool:
+    """True for a single-image reconstruction checkpoint (``model.type: gf_image``)."""
+    return ((metadata.get("config") or {}).get("model") or {}).get("type") == "gf_image"
 
 
 @dataclass

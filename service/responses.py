@@ -1,4 +1,7 @@
-"""A ``GenerationResult`` (metres) -> the caller's units: JSON body or one GLB scene."""
+"""Pipeline results (metres) -> the caller's units: JSON body or one GLB scene.
+
+``GenerationResult`` for ``POST /grasps``, ``ReconstructionResult`` for ``POST /reconstruct``.
+"""
 
 from __future__ import annotations
 
@@ -9,19 +12,21 @@ import numpy as np
 
 from model.geometry.units import from_metres
 from model.hand import KEYPOINT_NAMES
-from model.pipeline.results import GenerationResult, Grasp, GraspMetrics
-from service.io import ObjectInput, ObjectSummary
+from model.pipeline.results import GenerationResult, Grasp, GraspMetrics, ReconstructionResult
+from service.io import ImageInput, ObjectInput, ObjectSummary
 from service.schemas import (
     FittedHandOut,
     GFHandMesh,
     GraspOut,
     GraspResponse,
     HandModelInfo,
+    ImageOut,
     Joint,
     Mesh,
     MetricsOut,
     ModelRef,
     ObjectOut,
+    ReconstructResponse,
 )
 
 GLB_MEDIA_TYPE = "model/gltf-binary"
@@ -134,6 +139,73 @@ def grasp_glb(response: GraspResponse, obj: ObjectInput, used_points_m: np.ndarr
         "num_grasps": response.num_grasps, "failed": response.failed,
         "part_names": response.part_names, "timings_s": response.timings_s,
     })
+    buffer = io.BytesIO()
+    scene.export(buffer, file_type="glb")
+    return buffer.getvalue()
+
+
+def _fitted_out(hand: Any, units: str) -> FittedHandOut:
+    params = hand.params
+    joints = from_metres(np.asarray(hand.joints, dtype=np.float64), units)
+    fit_error = float(from_metres(float(hand.fit_error_m), units))
+    return FittedHandOut(
+        global_orient=np.asarray(params.global_orient, dtype=float).tolist(),
+        hand_pose=np.asarray(params.hand_pose, dtype=float).ravel().tolist(),
+        betas=np.asarray(params.betas, dtype=float).ravel().tolist(),
+        transl=_length(params.transl, units), vertices=_length(hand.vertices, units),
+        faces=np.asarray(hand.faces, dtype=np.int64).tolist(),
+        joints=[Joint(name=name, position=position.tolist())
+                for name, position in zip(KEYPOINT_NAMES, joints, strict=True)],
+        fit_error=fit_error if np.isfinite(fit_error) else None)
+
+
+def reconstruct_response(result: ReconstructionResult, info: dict[str, Any], units: str,
+                         image: ImageInput, known_object: bool,
+                         timings: dict[str, float]) -> ReconstructResponse:
+    """The JSON body of ``POST /reconstruct`` (lengths in ``units``, hand-root camera frame)."""
+    return ReconstructResponse(
+        model=model_ref(info), units=units, frame=result.frame.replace("metres", units),
+        image=ImageOut(width=int(image.rgb.shape[1]), height=int(image.rgb.shape[0]),
+                       format=image.format, mode=image.mode,
+                       crop_box=[float(v) for v in result.crop_box]),
+        gf_hand=GFHandMesh(vertices=_length(result.hand_vertices, units),
+                           faces=np.asarray(result.hand_faces, dtype=np.int64).tolist(),
+                           part_labels=np.asarray(result.hand_parts, dtype=np.int64).tolist()),
+        object=Mesh(vertices=_length(result.object_vertices, units),
+                    faces=np.asarray(result.object_faces, dtype=np.int64).tolist()),
+        hand=None if result.hand is None else _fitted_out(result.hand, units),
+        metrics=_metrics(result.metrics), fitted_metrics=_metrics(result.fitted_metrics),
+        known_object=known_object, timings_s=timings)
+
+
+def reconstruct_glb(response: ReconstructResponse) -> bytes:
+    """One GLB scene: nodes ``object``, ``gf_hand`` and (when fitted) ``hand``; the hand
+    parameters, joints and metrics are ``hand``'s ``extras``, the model, units, frame and
+    timings the scene's. Coordinates in ``response.units``, hand-root camera frame."""
+    import trimesh
+
+    scene = trimesh.Scene()
+    for name, mesh, extras in (
+            ("object", response.object, {}),
+            ("gf_hand", response.gf_hand, {"part_labels": response.gf_hand.part_labels})):
+        if mesh.faces:
+            scene.add_geometry(trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                                               process=False),
+                               node_name=name, geom_name=name, metadata=extras)
+    if response.hand is not None:
+        hand = response.hand
+        scene.add_geometry(
+            trimesh.Trimesh(np.asarray(hand.vertices), np.asarray(hand.faces), process=False),
+            node_name="hand", geom_name="hand", metadata={
+                "global_orient": hand.global_orient, "hand_pose": hand.hand_pose,
+                "betas": hand.betas, "transl": hand.transl, "fit_error": hand.fit_error,
+                "joints": {joint.name: joint.position for joint in hand.joints},
+                "metrics": None if response.fitted_metrics is None
+                else response.fitted_metrics.model_dump()})
+    scene.metadata.update({
+        "model": response.model.model_dump(), "units": response.units, "frame": response.frame,
+        "metrics": None if response.metrics is None else response.metrics.model_dump(),
+        "part_names": response.part_names, "timings_s": response.timings_s})
     buffer = io.BytesIO()
     scene.export(buffer, file_type="glb")
     return buffer.getvalue()

@@ -169,3 +169,49 @@ class GraspResponse(BaseModel):
 
 
 JOINT_NAMES = list(KEYPOINT_NAMES)
+
+
+RECONSTRUCTION_TASK = "hand_object_reconstruction"
+
+
+class ReconstructParams(BaseModel):
+    """Form fields of ``POST /reconstruct`` (besides the ``image`` and ``object`` files)."""
+
+    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+
+    fit_hand: bool = Field(True, description="Fit the hand model (parameters, 21 joints).")
+    units: Units = Field("m", description="Units of the response and of an uploaded object.")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seeds the fit's initialisations.")
+    model: str | None = Field(None, description="Reconstruction model from GET /models "
+                                                "(default: the first one).")
+
+
+class ImageOut(BaseModel):
+    width: int
+    height: int
+    format: str = Field(description="png, jpeg or webp.")
+    mode: str = Field(description="Colour mode of the upload (converted to RGB).")
+    crop_box: list[float] = Field(description="(x0, y0, x1, y1) pixels the network saw.")
+
+
+class ReconstructResponse(BaseModel):
+    """Response of ``POST /reconstruct`` (JSON).
+
+    Every length is in ``units`` in the frame named by ``frame``: camera axes (OpenCV:
+    x right, y down, z forward) with the origin at the hand root (wrist joint) — a single
+    image fixes neither the distance to the camera nor, exactly, the scale.
+    """
+
+    model: ModelRef
+    units: Units
+    frame: str
+    image: ImageOut
+    gf_hand: GFHandMesh = Field(description="Hand surface extracted from the field.")
+    object: Mesh = Field(description="Object surface extracted from the field.")
+    hand: FittedHandOut | None = Field(None, description="Hand model fitted to the field's "
+                                                         "hand surface (fit_hand), or null.")
+    metrics: MetricsOut | None = Field(None, description="Field hand vs field object.")
+    fitted_metrics: MetricsOut | None = Field(None, description="Fitted hand vs field object.")
+    known_object: bool = Field(description="An uploaded object conditioned the network.")
+    part_names: list[str] = Field(default_factory=lambda: list(PART_NAMES))
+    timings_s: dict[str, float] = Field(description="Seconds per stage.")

@@ -133,6 +133,10 @@ class Trainer:
                 max_grasps=int(dcfg.get("val_grasps", 256)), **common)
         except FileNotFoundError:
             self.val_set = None
+        if self.kind == "gf_image":  # single-image reconstruction: renders, camera frame
+            from training.image_dataset import image_splits
+
+            self.train_set, self.val_set = image_splits(self.config, self.data, self.seed)
         self.steps_per_epoch = len(self.train_set) // self.batch_size
         if self.steps_per_epoch == 0:
             raise ValueError(
@@ -197,12 +201,15 @@ class Trainer:
         with self._autocast():
             if self.kind == "baseline":
                 out = model(batch["object_points"], batch["hand_points"], sample_posterior=train)
+            elif self.kind == "gf_image":
+                out = model(batch["image"], batch["query_points"], batch["object_points"])
             else:
                 frame = (batch["hand_rotation"], batch["wrist"]) if "wrist" in batch else None
                 out = model(batch["object_points"], batch["hand_points"], batch["query_points"],
                             sample_posterior=train, frame=frame)
         out = {k: v.float() for k, v in out.items()}
-        terms: dict[str, torch.Tensor] = {"kl": L.kl_divergence(out["mu"], out["log_std"])}
+        terms: dict[str, torch.Tensor] = {"kl": L.kl_divergence(out["mu"], out["log_std"])
+                                          if "mu" in out else out["hand_sdf"].new_zeros(())}
         lcfg = self.config["losses"]
         if self.kind == "baseline":
             assert self.hand_layer is not None

@@ -1,7 +1,8 @@
 """model.nets: encoders, grasping-field decoders, the grasp VAE and the baseline.
 
 ``build_model(config)`` builds the network named by ``config["model"]["type"]``
-(``gf_vae`` or ``baseline``); checkpoints rebuild their network the same way.
+(``gf_vae``, ``baseline`` or ``gf_image``, the single-image reconstruction field);
+checkpoints rebuild their network the same way.
 """
 
 from __future__ import annotations
@@ -24,7 +25,11 @@ def build_model(config: Mapping[str, Any]) -> nn.Module:
         from model.nets.baseline import BaselineVAE
 
         return BaselineVAE.from_config(cfg)
-    raise ValueError(f"unknown model.type {kind!r} (expected gf_vae or baseline)")
+    if kind == "gf_image":
+        from model.nets.image import ImageGraspField
+
+        return ImageGraspField.from_config(cfg)
+    raise ValueError(f"unknown model.type {kind!r} (expected gf_vae, baseline or gf_image)")
 
 
 __all__ = ["build_model"]

@@ -120,3 +120,46 @@ class GenerationResult:
     model: dict[str, str] = field(default_factory=dict)
     object_centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
     failed: int = 0
+
+
+RECONSTRUCTION_FRAME = ("camera axes (OpenCV: x right, y down, z forward), origin at the "
+                        "hand root (wrist joint), metres")
+"""The frame of every :class:`ReconstructionResult` array (the paper's hand-root-centric
+frame: a single image fixes neither the hand's distance to the camera nor, exactly, its
+scale, so nothing is returned in absolute camera coordinates)."""
+
+
+@dataclass
+class ReconstructionResult:
+    """Output of ``Reconstructor.reconstruct``: hand and object from one image.
+
+    Every array is in :data:`RECONSTRUCTION_FRAME` (hand-root-relative, camera axes, metres).
+
+    Attributes
+    ----------
+    hand_vertices, hand_faces : hand surface extracted from the field (empty if none)
+    hand_parts : (V,) int part label per hand vertex (0 palm .. 5 little)
+    object_vertices, object_faces : object surface extracted from the field
+    hand : the hand model fitted to the field's hand surface (GF-MANO), or None when not
+        asked for or when there was no hand surface to fit
+    metrics : contact / penetration of the field's hand mesh against its object mesh
+    fitted_metrics : the same for the fitted hand
+    crop_box : (x0, y0, x1, y1) pixels of the input image the network saw
+    timings : stage -> seconds (``preprocess``, ``encode``, ``hand_mesh``, ``object_mesh``,
+        ``fit``, ``metrics``, ``total``)
+    model : name, version, task and hand model of the checkpoint
+    frame : :data:`RECONSTRUCTION_FRAME`
+    """
+
+    hand_vertices: np.ndarray
+    hand_faces: np.ndarray
+    hand_parts: np.ndarray
+    object_vertices: np.ndarray
+    object_faces: np.ndarray
+    hand: FittedHand | None = None
+    metrics: GraspMetrics | None = None
+    fitted_metrics: GraspMetrics | None = None
+    crop_box: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    timings: dict[str, float] = field(default_factory=dict)
+    model: dict[str, str] = field(default_factory=dict)
+    frame: str = RECONSTRUCTION_FRAME

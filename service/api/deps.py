@@ -26,20 +26,38 @@ class AppState:
             reasons.append("worker pool is not running")
         return reasons
 
-    def require_model(self, name: str | None) -> LoadedModel:
-        """The model called ``name`` (default: the first); 503 if not ready, 422 if unknown."""
+    def require_model(self, name: str | None, task: str | None = None) -> LoadedModel:
+        """The model called ``name`` (default: the first, of ``task`` when given).
+
+        503 if not ready or no model of ``task`` is loaded; 422 if ``name`` is unknown or
+        serves another task.
+        """
         reasons = self.not_ready_reasons()
         if reasons:
             raise HTTPException(503, f"service not ready: {'; '.join(reasons)}",
                                 headers={"Retry-After": "10"})
         if name is None:
-            model = self.registry.default
-            assert model is not None  # ready implies at least one model
-            return model
+            if task is None:
+                model = self.registry.default
+                assert model is not None  # ready implies at least one model
+                return model
+            for candidate in self.registry.models.values():
+                if model_task(candidate) == task:
+                    return candidate
+            raise HTTPException(503, f"no {task} model is loaded (see GET /models)",
+                                headers={"Retry-After": "10"})
         if name not in self.registry.models:
             known = ", ".join(self.registry.models)
             raise HTTPException(422, f"unknown model {name!r}; available: {known}")
-        return self.registry.models[name]
+        model = self.registry.models[name]
+        if task is not None and model_task(model) != task:
+            raise HTTPException(422, f"model {name!r} serves {model_task(model)}, not {task}")
+        return model
+
+
+def model_task(model: LoadedModel) -> str:
+    """The task a loaded model serves (``grasp_synthesis`` unless its info says otherwise)."""
+    return str(model.info.get("task", "grasp_synthesis"))
 
 
 def app_state(request: Request) -> AppState:

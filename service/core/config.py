@@ -14,6 +14,9 @@
 ``GF_LOG_LEVEL``       debug, info, warning, error
 =====================  =======================================================
 
+``GF_MAX_IMAGE_PIXELS`` (default 4096²) is the largest image (width × height) that
+``POST /reconstruct`` decodes; larger ones get 413, as do PIL's decompression bombs.
+
 ``workers × torch_threads`` may not exceed the CPUs this process may use
 (:func:`available_cpus`, which honours CPU affinity and a cgroup CPU limit), because
 oversubscribed torch thread pools are slower than fewer threads.
@@ -73,6 +76,8 @@ class Settings(BaseSettings):
     max_upload_mb: float = Field(50.0, gt=0, le=1024, description="Body limit, MiB.")
     max_points: int = Field(30_000, ge=100, le=1_000_000,
                             description="Clouds above this are subsampled (seeded).")
+    max_image_pixels: int = Field(4096 * 4096, ge=64 * 64, le=89_478_485,
+                                  description="Largest image decoded (width × height).")
     queue: int = Field(8, ge=0, le=10_000, description="Requests waiting for a worker.")
     timeout_s: float = Field(120.0, gt=0, description="Per-request time limit, seconds.")
     cors_origins: Annotated[list[str], NoDecode] = Field(

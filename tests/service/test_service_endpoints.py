@@ -51,11 +51,12 @@ def test_metrics_count_requests_status_codes_and_stages(client: Any) -> None:
 def test_openapi_documents_every_endpoint_with_examples(client: Any) -> None:
     schema = client.get("/openapi.json").json()
     paths = schema["paths"]
-    assert set(paths) == {"/grasps", "/models", "/healthz", "/readyz", "/metrics"}
+    assert set(paths) == {"/grasps", "/reconstruct", "/models", "/healthz", "/readyz", "/metrics"}
     for path, methods in paths.items():
         for operation in methods.values():
             ok = operation["responses"]["200"]["content"]
-            assert any("example" in media for media in ok.values()) or path == "/grasps", path
+            assert (any("example" in media for media in ok.values())
+                    or path in ("/grasps", "/reconstruct")), path
     grasps = paths["/grasps"]["post"]
     body = grasps["requestBody"]["content"]
     assert set(body) == {"multipart/form-data", "application/json"}
@@ -65,5 +66,10 @@ def test_openapi_documents_every_endpoint_with_examples(client: Any) -> None:
                for code, r in grasps["responses"].items() if code != "200")
     assert "model/gltf-binary" in grasps["responses"]["200"]["content"]
     components = schema["components"]["schemas"]
-    assert {"GraspJSONRequest", "GraspResponse", "GraspOut", "FittedHandOut"} <= set(components)
+    assert {"GraspJSONRequest", "GraspResponse", "GraspOut", "FittedHandOut",
+            "ReconstructResponse"} <= set(components)
+    recon = paths["/reconstruct"]["post"]
+    assert set(recon["requestBody"]["content"]) == {"multipart/form-data"}
+    assert {"400", "413", "415", "422", "503", "504"} <= set(recon["responses"])
+    assert "model/gltf-binary" in recon["responses"]["200"]["content"]
     assert client.get("/docs").status_code == 200

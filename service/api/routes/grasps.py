@@ -37,6 +37,7 @@ from service.schemas import MAX_SEED, ErrorResponse, GraspParams, GraspResponse
 from service.workers import raise_if_cancelled
 
 router = APIRouter(tags=["grasps"])
+TASK = "grasp_synthesis"
 
 _JSON_EXAMPLE = {"points": [[0.03, 0.0, 0.01], [0.0, 0.03, -0.02], ["… at least 100 points"]],
                  "num_grasps": 4, "seed": 7, "units": "m", "refine": True}
@@ -119,7 +120,7 @@ async def post_grasps(request: Request) -> Response:
         raise HTTPException(415, f"unsupported request body type {media or '(none)'!r}: send "
                                  "multipart/form-data with a 'file' field, or application/json "
                                  "with 'points'")
-    state.require_model(None)  # 503 before admitting anything when not ready
+    state.require_model(None, TASK)  # 503 before admitting anything when not ready
     async with state.pool.reserve() as ticket:
         start = time.perf_counter()
         if media == "application/json":
@@ -134,7 +135,7 @@ async def post_grasps(request: Request) -> Response:
                 if upload is None:
                     raise HTTPException(422, "missing the object file (multipart field 'file')")
                 extension = object_extension(upload.filename, upload.content_type)
-                state.require_model(params.model)
+                state.require_model(params.model, TASK)
                 data = await upload.read()
             finally:
                 await form.close()
@@ -196,7 +197,7 @@ def _json_job(job: GraspJob, body: bytes, ticket: Any) -> tuple[bytes, dict[str,
         raise HTTPException(422, "missing 'points' (a list of [x, y, z])")
     points = payload.pop("points")
     params = validate_params(payload, ("body",))
-    job.state.require_model(params.model)
+    job.state.require_model(params.model, TASK)
     obj = ObjectInput(points=points_from_json(points))
     return _generate(job, obj, params, _resolve_seed(params), time.perf_counter() - start)
 
@@ -218,7 +219,7 @@ def _generate(job: GraspJob, obj: ObjectInput, params: GraspParams, seed: int,
               decode_s: float) -> tuple[bytes, dict[str, float]]:
     """Validate, subsample, generate, serialise; returns the body and the stage timings."""
     state = job.state
-    model = state.require_model(params.model)
+    model = state.require_model(params.model, TASK)
     start = time.perf_counter()
     points_m, summary = validate_object_points(obj.points, params.units)
     if len(points_m) > state.settings.max_points:

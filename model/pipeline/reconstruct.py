@@ -1,0 +1,302 @@
+"""``Reconstructor``: one RGB image -> hand mesh, object mesh, fitted hand (GF-MANO), metrics.
+
+Pipeline (the paper's §3.3 and appendix; the image GF of :mod:`model.nets.image`):
+
+1. ``preprocess``: RGB, a square box around hand and object (the caller's ``box``, else
+   the foreground box: pixels that differ from the border colour), ``crop_scale`` × its
+   larger side, resized to the network's input size — the crop used in training
+   (:mod:`model.pipeline.image_io`);
+2. ``encode``: the image code (and, for the known-object variant, the object code of the
+   caller's object points, centred at their centroid);
+3. ``hand_mesh`` / ``object_mesh``: adaptive two-stage meshing of each SDF (bf16 autocast,
+   4k-point chunks) in a box around the hand root; part labels at the hand vertices;
+4. ``fit`` (optional): per-part Chamfer fit of the hand model to the field's hand surface
+   (:func:`model.pipeline.fitting.fit_hand`), which also gives the 21 joints;
+5. ``metrics``: contact, penetration depth and intersection volume of the field's hand
+   (and the fitted hand) against the field's object.
+
+**Frame and units of every output**: camera axes (OpenCV: x right, y down, z forward),
+origin at the hand root (the wrist joint), metres — the paper's hand-root-centric frame
+(:data:`model.pipeline.results.RECONSTRUCTION_FRAME`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+from PIL import Image
+
+from model.geometry.frames import GF_SCALE
+from model.geometry.meshing import extract_mesh
+from model.hand import HandModel, load_hand_model
+from model.pipeline.field import LatentField, vertex_parts
+from model.pipeline.fitting import FitConfig
+from model.pipeline.fitting import fit_hand as fit_hand_model
+from model.pipeline.image_io import (
+    DEFAULT_CROP_SCALE,
+    Box,
+    crop_resize,
+    foreground_box,
+    square_box,
+    to_tensor,
+)
+from model.pipeline.results import FittedHand, HandParams, ReconstructionResult
+
+TASK = "hand_object_reconstruction"
+HAND_BOX_M = 0.25
+"""Half side (metres) of the hand's meshing box around the root: a hand is < 22 cm long."""
+OBJECT_BOX_M = 1.0 / GF_SCALE
+"""Half side (metres) of the object's meshing box: the whole GF cube [-1, 1]³."""
+MIN_HAND_VERTICES = 50
+
+
+@dataclass
+class ReconstructorConfig:
+    """Inference settings.
+
+    Attributes
+    ----------
+    resolution : grid points per axis of each meshing stage (paper: 128)
+    initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
+    mode : "adaptive" or "dense" (the paper's two 128³ grids)
+    bf16 : bfloat16 autocast of the decoder's hidden layers
+    chunk_size : points per decoder call
+    lipschitz : assumed gradient bound of the SDFs for adaptive meshing
+    crop_scale : crop side / larger side of the hand+object box (training's mean)
+    fit : settings of the hand fit
+    metrics : compute contact / penetration metrics
+    """
+
+    resolution: int = 128
+    initial_resolution: int = 32
+    mode: str = "adaptive"
+    bf16: bool = True
+    chunk_size: int = 4096
+    lipschitz: float = 1.0
+    crop_scale: float = DEFAULT_CROP_SCALE
+    fit: FitConfig = field(default_factory=FitConfig)
+    metrics: bool = True
+
+
+def as_rgb_array(image: ArrayLike | Image.Image) -> NDArray[np.uint8]:
+    """An image as (H, W, 3) uint8 RGB: PIL images of any mode are converted; arrays may be
+    (H, W) grey, (H, W, 3) RGB or (H, W, 4) RGBA (alpha dropped), uint8 or float in [0, 1]."""
+    if isinstance(image, Image.Image):
+        return np.asarray(image.convert("RGB"), dtype=np.uint8)
+    arr = np.asarray(image)
+    if arr.dtype != np.uint8:
+        arr = np.clip(np.asarray(arr, dtype=np.float64) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    if arr.ndim == 2:
+        arr = np.repeat(arr[..., None], 3, axis=2)
+    if arr.ndim != 3 or arr.shape[2] not in (3, 4) or min(arr.shape[:2]) < 1:
+        raise ValueError(f"image must be (H, W), (H, W, 3) or (H, W, 4), got {arr.shape}")
+    return np.ascontiguousarray(arr[..., :3])
+
+
+class Reconstructor:
+    """Single-image hand-object reconstruction from an image-GF checkpoint.
+
+    Parameters
+    ----------
+    net : ImageGraspField (eval mode)
+    metadata : checkpoint metadata record
+    hand : HandModel, optional (default: the bundled open hand)
+    config : ReconstructorConfig, optional
+    """
+
+    def __init__(self, net: torch.nn.Module, metadata: dict[str, Any] | None = None,
+                 hand: HandModel | None = None, config: ReconstructorConfig | None = None) -> None:
+        self.net = net.eval()
+        self.metadata = dict(metadata or {})
+        self.hand = hand or load_hand_model()
+        self.config = config or ReconstructorConfig()
+        data_cfg = (self.metadata.get("config") or {}).get("data", {})
+        self.image_size = int(data_cfg.get("image_size", 128))
+        self.num_object_points = int(data_cfg.get("object_points", 1024))
+        self.checkpoint_path: str | None = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, hand: HandModel | None = None,
+                        config: ReconstructorConfig | None = None) -> Reconstructor:
+        """Load an image-GF checkpoint (``model.type: gf_image``; safetensors, never unpickled)."""
+        from model.checkpoint import load_checkpoint
+
+        loaded = load_checkpoint(path)
+        if not hasattr(loaded.model, "image_encoder"):
+            raise ValueError(f"{path}: not an image (reconstruction) checkpoint")
+        rec = cls(loaded.model, loaded.metadata, hand, config)
+        rec.checkpoint_path = str(path)
+        return rec
+
+    @property
+    def needs_object(self) -> bool:
+        """True for the known-object variant: ``reconstruct`` needs ``object_points``."""
+        return bool(getattr(self.net, "needs_object", False))
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """Name, version, task, hand model, config summary and evaluation table."""
+        meta = self.metadata
+        cfg = meta.get("config") or {}
+        model_cfg = cfg.get("model", {})
+        return {
+            "name": Path(self.checkpoint_path or "graspfield-recon").stem,
+            "version": meta.get("code_version", "unknown"),
+            "task": TASK,
+            "hand_model": {"name": (meta.get("hand_model") or {}).get("name", self.hand.name),
+                           "sha256": (meta.get("hand_model") or {}).get("sha256")},
+            "config": {"image_size": self.image_size,
+                       "image_dim": model_cfg.get("image_dim"),
+                       "decoder_branches": (model_cfg.get("decoder") or {}).get("branches", 1),
+                       "decoder_width": (model_cfg.get("decoder") or {}).get("width"),
+                       "known_object": self.needs_object,
+                       "training_steps": meta.get("training_steps"),
+                       "mode": self.config.mode, "resolution": self.config.resolution,
+                       "bf16": self.config.bf16, "frame": "hand-root-relative camera frame, m"},
+            "evaluation": meta.get("evaluation", {}),
+        }
+
+    # ------------------------------------------------------------------ stages
+    def preprocess(self, image: ArrayLike | Image.Image, box: Box | None = None
+                   ) -> tuple[torch.Tensor, Box]:
+        """The network input (1, 3, S, S) and the square crop box used (pixels).
+
+        ``box`` is a tight box around hand and object ``(x0, y0, x1, y1)``; without it the
+        foreground box is used, and the whole image when nothing stands out.
+        """
+        rgb = as_rgb_array(image)
+        h, w = rgb.shape[:2]
+        tight = box if box is not None else foreground_box(rgb)
+        if tight is None:
+            tight = (0.0, 0.0, float(w), float(h))
+        crop_box = square_box(tight, self.config.crop_scale)
+        crop = crop_resize(rgb, crop_box, self.image_size)
+        return to_tensor(crop)[None], crop_box
+
+    def encode(self, image_tensor: torch.Tensor, object_points: ArrayLike | None = None,
+               seed: int = 0) -> torch.Tensor:
+        """Decoder latent (1, D) of a preprocessed image (and the known object's points,
+        (N, 3) metres in its own frame; centred here and subsampled with ``seed``)."""
+        obj = None
+        if self.needs_object:
+            if object_points is None:
+                raise ValueError("this checkpoint needs the object: pass object_points")
+            pts = np.asarray(object_points, dtype=np.float64)
+            if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 16 or not np.isfinite(pts).all():
+                raise ValueError(f"object_points must be finite (N >= 16, 3), got {pts.shape}")
+            pts = pts - pts.mean(axis=0)
+            idx = np.random.default_rng(seed).choice(len(pts), self.num_object_points,
+                                                     replace=len(pts) < self.num_object_points)
+            obj = torch.as_tensor(pts[idx] * GF_SCALE, dtype=torch.float32)[None]
+        with torch.no_grad():
+            return self.net.encode(image_tensor, obj)
+
+    def _mesh(self, lf: LatentField, which: str, half_m: float):
+        cfg = self.config
+        half = min(half_m * GF_SCALE, 1.0)
+        bounds = (np.full(3, -half), np.full(3, half))
+        return extract_mesh(lf.sdf(which), bounds, mode=cfg.mode,  # type: ignore[arg-type]
+                            resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
+                            chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz)
+
+    # ------------------------------------------------------------------ API
+    def reconstruct(self, image: ArrayLike | Image.Image, object_points: ArrayLike | None = None,
+                    fit_hand: bool = True, box: Box | None = None, seed: int = 0
+                    ) -> ReconstructionResult:
+        """Reconstruct hand and object from one RGB image.
+
+        Parameters
+        ----------
+        image : (H, W, 3) uint8 array or PIL image (any mode; converted to RGB)
+            One hand holding one object.
+        object_points : (N, 3) float, metres, optional
+            The known object's surface points in its own frame (any origin; centred here).
+            Required by the known-object variant, ignored by the image-only networks.
+        fit_hand : bool
+            Fit the hand model to the field's hand surface (parameters and 21 joints).
+        box : (x0, y0, x1, y1), optional
+            Tight pixel box around hand and object (default: the foreground box).
+        seed : int
+            Seeds the object subsample and the fit's initialisations.
+
+        Returns
+        -------
+        ReconstructionResult
+            Meshes, fitted hand and metrics in the hand-root-relative camera frame, metres.
+        """
+        from model.pipeline.evaluation import grasp_metrics
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        tensor, crop_box = self.preprocess(image, box)
+        timings["preprocess"] = time.perf_counter() - t0
+        t = time.perf_counter()
+        latent = self.encode(tensor, object_points, seed)
+        lf = LatentField(self.net, latent[0], cfg.chunk_size, cfg.bf16)
+        timings["encode"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        hand_mesh = self._mesh(lf, "hand_sdf", HAND_BOX_M)
+        hand_v = (hand_mesh.vertices / GF_SCALE).astype(np.float64)
+        parts = vertex_parts(lf, hand_mesh.vertices)
+        timings["hand_mesh"] = time.perf_counter() - t
+        t = time.perf_counter()
+        obj_mesh = self._mesh(lf, "object_sdf", OBJECT_BOX_M)
+        obj_v = (obj_mesh.vertices / GF_SCALE).astype(np.float64)
+        obj_f = np.asarray(obj_mesh.faces, dtype=np.int64)
+        timings["object_mesh"] = time.perf_counter() - t
+
+        fitted: FittedHand | None = None
+        if fit_hand and len(hand_v) >= MIN_HAND_VERTICES:
+            t = time.perf_counter()
+            out = fit_hand_model(self.hand, [hand_v], [parts], cfg.fit, seed=seed)
+            p = out.params
+            fitted = FittedHand(
+                params=HandParams(global_orient=p.global_orient[0].detach().numpy().astype(float),
+                                  hand_pose=p.hand_pose[0].detach().numpy().astype(float),
+                                  betas=p.betas[0].detach().numpy().astype(float),
+                                  transl=p.transl[0].detach().numpy().astype(float)),
+                vertices=out.vertices[0].detach().numpy().astype(np.float64),
+                faces=np.asarray(self.hand.faces), joints=out.joints[0].detach().numpy()
+                .astype(np.float64), fit_error_m=float(out.fit_error_m[0]))
+            timings["fit"] = time.perf_counter() - t
+
+        metrics = fitted_metrics = None
+        if cfg.metrics and len(obj_f) and len(hand_v) >= MIN_HAND_VERTICES:
+            t = time.perf_counter()
+            metrics = grasp_metrics(hand_v, hand_mesh.faces, parts, obj_v, obj_f)
+            if fitted is not None:
+                fitted_metrics = grasp_metrics(fitted.vertices, fitted.faces,
+                                               self.hand.vertex_parts, obj_v, obj_f)
+            timings["metrics"] = time.perf_counter() - t
+        timings["total"] = time.perf_counter() - t0
+        info = self.info
+        return ReconstructionResult(
+            hand_vertices=hand_v, hand_faces=np.asarray(hand_mesh.faces, dtype=np.int64),
+            hand_parts=parts, object_vertices=obj_v, object_faces=obj_f, hand=fitted,
+            metrics=metrics, fitted_metrics=fitted_metrics,
+            crop_box=tuple(float(v) for v in crop_box),  # type: ignore[arg-type]
+            timings=timings,
+            model={"name": str(info["name"]), "version": str(info["version"]), "task": TASK,
+                   "hand_model": self.hand.name})
+
+
+def default_reconstruction_checkpoint() -> Path:
+    """The bundled reconstruction checkpoint (``model/checkpoints/gf-recon-v1.safetensors``).
+
+    Raises
+    ------
+    FileNotFoundError
+        When it is not bundled (pass a checkpoint path instead).
+    """
+    path = Path(__file__).resolve().parents[1] / "checkpoints" / "gf-recon-v1.safetensors"
+    if not path.is_file():
+        raise FileNotFoundError(f"no bundled reconstruction checkpoint at {path}; pass one")
+    return path

@@ -1,0 +1,117 @@
+"""Reconstructor on a tiny two-sphere checkpoint written by the test (tests/tiny_recon.py)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tiny_recon import (
+    HAND_CENTRE_M,
+    HAND_RADIUS_M,
+    OBJECT_CENTRE_M,
+    OBJECT_RADIUS_M,
+    sphere_scene_image,
+    write_tiny_recon_checkpoint,
+)
+
+from model.pipeline.fitting import FitConfig
+from model.pipeline.image_io import foreground_box, square_box
+from model.pipeline.reconstruct import Reconstructor, ReconstructorConfig, as_rgb_array
+from model.pipeline.results import RECONSTRUCTION_FRAME
+
+FAST = ReconstructorConfig(resolution=40, fit=FitConfig(num_inits=1, rigid_steps=5, full_steps=5))
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_tiny_recon_checkpoint(tmp_path_factory.mktemp("recon") / "tiny.safetensors")
+
+
+def test_reconstruct_meshes_both_spheres_in_the_hand_root_frame(tiny_checkpoint: Path) -> None:
+    rec = Reconstructor.from_checkpoint(tiny_checkpoint, config=FAST)
+    res = rec.reconstruct(sphere_scene_image(), fit_hand=True, seed=3)
+    assert res.frame == RECONSTRUCTION_FRAME and "hand root" in res.frame
+    # Hand: sphere r = 4 cm at +3 cm x; object: r = 3.5 cm at +9 cm x (metres, ±5 mm).
+    for verts, centre, radius in ((res.hand_vertices, HAND_CENTRE_M, HAND_RADIUS_M),
+                                  (res.object_vertices, OBJECT_CENTRE_M, OBJECT_RADIUS_M)):
+        assert len(verts) > 500
+        assert np.abs(verts.mean(axis=0) - centre).max() < 0.005
+        assert abs(np.linalg.norm(verts - centre, axis=1).mean() - radius) < 0.005
+    assert res.hand_parts.shape == (len(res.hand_vertices),)
+    assert set(np.unique(res.hand_parts)) <= set(range(6))
+    assert res.hand is not None and res.hand.joints.shape == (21, 3)
+    assert res.hand.vertices.shape[1] == 3 and np.isfinite(res.hand.fit_error_m)
+    # The spheres overlap by 1.5 cm: a lens of ~12.3 cm³ (coarse grid and 0.5 cm voxels).
+    assert res.metrics is not None and res.metrics.in_contact
+    assert 5.0 < res.metrics.intersection_volume_cm3 < 20.0
+    assert res.metrics.penetration_depth_cm > 0.2
+    for stage in ("preprocess", "encode", "hand_mesh", "object_mesh", "fit", "metrics", "total"):
+        assert res.timings[stage] >= 0.0
+    assert res.model["task"] == "hand_object_reconstruction"
+    assert rec.info["task"] == "hand_object_reconstruction"
+
+
+def test_reconstruct_without_fit_and_same_seed_same_output(tiny_checkpoint: Path) -> None:
+    rec = Reconstructor.from_checkpoint(tiny_checkpoint, config=FAST)
+    image = sphere_scene_image()
+    a = rec.reconstruct(image, fit_hand=False)
+    b = rec.reconstruct(image, fit_hand=False)
+    assert a.hand is None and a.fitted_metrics is None
+    np.testing.assert_array_equal(a.hand_vertices, b.hand_vertices)
+
+
+def test_preprocess_crops_the_foreground_box() -> None:
+    image = sphere_scene_image(size=96)
+    box = foreground_box(image)
+    assert box is not None
+    # Disc x 38.4±14.4, y 48±14.4; square x 48..67, y 38..57 (pixels).
+    assert box == pytest.approx((24.0, 34.0, 67.0, 63.0), abs=1.5)
+    x0, y0, x1, y1 = square_box(box, 1.3)
+    assert x1 - x0 == pytest.approx(1.3 * 43.0, abs=2.0) and x1 - x0 == pytest.approx(y1 - y0)
+    assert foreground_box(np.full((32, 32, 3), 7, np.uint8)) is None
+
+
+def test_as_rgb_array_converts_modes() -> None:
+    from PIL import Image
+
+    grey = np.full((20, 30), 100, np.uint8)
+    assert as_rgb_array(grey).shape == (20, 30, 3)
+    rgba = np.zeros((20, 30, 4), np.float32)
+    rgba[..., 0] = 1.0
+    out = as_rgb_array(rgba)
+    assert out.dtype == np.uint8 and out[0, 0].tolist() == [255, 0, 0]
+    assert as_rgb_array(Image.new("P", (5, 6))).shape == (6, 5, 3)
+    with pytest.raises(ValueError):
+        as_rgb_array(np.zeros((4, 4, 2)))
+
+
+def test_known_object_variant_needs_the_object(tmp_path: Path) -> None:
+    path = write_tiny_recon_checkpoint(tmp_path / "ko.safetensors", known_object=True, steps=5)
+    rec = Reconstructor.from_checkpoint(path, config=FAST)
+    assert rec.needs_object and rec.info["config"]["known_object"] is True
+    with pytest.raises(ValueError, match="object"):
+        rec.reconstruct(sphere_scene_image(), fit_hand=False)
+    pts = np.random.default_rng(0).normal(size=(200, 3)) * 0.03 + 5.0  # any origin
+    lat_a = rec.encode(rec.preprocess(sphere_scene_image())[0], pts, seed=1)
+    lat_b = rec.encode(rec.preprocess(sphere_scene_image())[0], pts - 5.0, seed=1)
+    # Centred internally: the object's placement does not change the code.
+    np.testing.assert_allclose(lat_a.numpy(), lat_b.numpy(), atol=1e-5)
+
+
+def test_from_checkpoint_refuses_a_grasp_checkpoint(tmp_path: Path) -> None:
+    from model.checkpoint import save_checkpoint
+    from model.config import load_config
+    from model.nets import build_model
+
+    cfg = load_config("gf-grasp-cpu")
+    cfg["model"].update(object_dim=8, hand_latent_dim=8, encoder={"hidden_dim": 8,
+                                                                  "num_blocks": 1})
+    cfg["model"]["decoder"] = {"width": 16, "num_layers": 2, "skip_layer": 0}
+    path = save_checkpoint(tmp_path / "g.safetensors", build_model(cfg), {"config": cfg})
+    with pytest.raises(ValueError, match="not an image"):
+        Reconstructor.from_checkpoint(path)

@@ -1,0 +1,200 @@
+"""Grasp shards as single-image reconstruction samples (hand-root-centric camera frame).
+
+One item per grasp: one of its ``R`` renders (random view when training, view 0
+otherwise), cropped around hand and object (:mod:`model.pipeline.image_io`; the tight box
+comes from the projected hand and object surface points), resized to ``image_size``, and
+augmented when training (crop scale and centre jitter, colour jitter, Gaussian blur). The
+field targets are the grasp's query points in the **camera frame relative to the hand
+root** (the wrist joint), ``R_cam (x - wrist)``, times ``GF_SCALE``; SDFs are invariant under
+that rigid motion and only scaled.
+
+Randomness: every choice of an item comes from ``np.random.default_rng([seed, epoch,
+index])`` (as :class:`training.dataset.GraspShardDataset`), so resumed runs and DDP ranks
+see the same items.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from PIL import ImageEnhance, ImageFilter
+
+from model.config import GF_SCALE
+from model.pipeline.image_io import (
+    DEFAULT_CROP_SCALE,
+    crop_resize,
+    project_points,
+    square_box,
+    tight_box,
+    to_tensor,
+)
+from training.dataset import FAR_PART, GraspShardDataset
+
+IMAGE_KEYS = ("rgb", "cam_K", "cam_T")
+ITEM_KEYS = ("query_points", "hand_sdf", "object_sdf", "hand_part", "object_points",
+             "hand_points", "hand_joints")
+
+
+def camera_root_transform(cam_T: np.ndarray, wrist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, c)`` with ``x_rel = R @ x_world + c``: the camera rotation of ``cam_T`` and the
+    translation that puts the wrist (world, metres) at the origin."""
+    rot = np.asarray(cam_T, dtype=np.float64)[:3, :3]
+    return rot, -(rot @ np.asarray(wrist, dtype=np.float64))
+
+
+class ImageGraspDataset(GraspShardDataset):
+    """Rendered grasps of one split for the image GF (shard reading, index and per-epoch
+    seeding as :class:`training.dataset.GraspShardDataset`; items differ).
+
+    Parameters
+    ----------
+    root : str or Path
+        Dataset directory with renders (``rgb``, ``cam_K``, ``cam_T`` per shard).
+    split : str
+    image_size : int
+        Side of the network's input crop, pixels.
+    queries_per_grasp : int
+        Random subset of the stored query points per item.
+    object_points : int
+        Object surface points per item (object frame; the known-object variant's input).
+    augment : bool
+        Training augmentation and a random view; False: view 0, the mean crop, no jitter.
+    seed : int
+    max_grasps : int, optional
+        Only the first ``max_grasps`` grasps.
+    crop_scale : (float, float)
+        Range of the crop side / larger side of the tight box (augmented; mean otherwise).
+    crop_shift : float
+        Largest centre shift, fraction of the crop side.
+    colour : float
+        Brightness, contrast and saturation factors are drawn from ``1 ± colour``.
+    blur_prob, blur_radius : float
+        Probability of a Gaussian blur and its largest radius (pixels of the crop).
+
+    Notes
+    -----
+    Items: ``image`` (3, S, S) float32 RGB in [0, 1]; ``query_points`` (Q, 3), ``hand_sdf``,
+    ``object_sdf`` (Q,) GF units; ``hand_part`` (Q,) int64 (−1 far from the hand);
+    ``object_points`` (N, 3) GF units, object frame; ``hand_joints`` (21, 3) GF units,
+    hand-root camera frame; ``cam_rotation`` (3, 3) world→camera; ``wrist_world`` (3,)
+    metres; ``crop_box`` (4,) pixels; ``view`` () and ``index`` () int64.
+    """
+
+    def __init__(self, root: str | Path, split: str, image_size: int = 128,
+                 queries_per_grasp: int = 2048, object_points: int = 1024,
+                 augment: bool = False, seed: int = 0, max_grasps: int | None = None,
+                 crop_scale: tuple[float, float] = (1.15, 1.45), crop_shift: float = 0.08,
+                 colour: float = 0.3, blur_prob: float = 0.3, blur_radius: float = 1.5,
+                 cache_shards: int = 2):
+        super().__init__(root, split, queries_per_grasp=queries_per_grasp,
+                         object_points=object_points, seed=seed, max_grasps=max_grasps,
+                         cache_shards=cache_shards)
+        self.keys = ITEM_KEYS + IMAGE_KEYS
+        with np.load(self.paths[0], allow_pickle=False) as npz:
+            if "rgb" not in npz.files:
+                raise KeyError(f"{self.paths[0]} has no renders (rgb); build the dataset with "
+                               "renders")
+        self.image_size = int(image_size)
+        self.augment = bool(augment)
+        self.crop_scale = (float(crop_scale[0]), float(crop_scale[1]))
+        self.crop_shift = float(crop_shift)
+        self.colour = float(colour)
+        self.blur_prob = float(blur_prob)
+        self.blur_radius = float(blur_radius)
+
+    def grasp(self, i: int) -> tuple[dict[str, np.ndarray], int]:
+        """The raw shard arrays and the grasp's row in them (for evaluation)."""
+        s, g = self.index[i]
+        return self._shard(s), g
+
+    def crop_box(self, arr: Mapping[str, np.ndarray], g: int, view: int,
+                 rng: np.random.Generator | None) -> tuple[float, float, float, float]:
+        """The square crop of grasp ``g``, ``view`` (jittered when ``rng`` is given)."""
+        pts = np.concatenate([arr["hand_points"][g][::4], arr["object_points"][g][::4]])
+        uv = project_points(pts.astype(np.float64), arr["cam_K"][g][view], arr["cam_T"][g][view])
+        if rng is None:
+            return square_box(tight_box(uv), DEFAULT_CROP_SCALE)
+        scale = rng.uniform(*self.crop_scale)
+        shift = tuple(rng.uniform(-self.crop_shift, self.crop_shift, size=2))
+        return square_box(tight_box(uv), scale, shift)  # type: ignore[arg-type]
+
+    def _image(self, arr: Mapping[str, np.ndarray], g: int, view: int,
+               rng: np.random.Generator | None) -> tuple[torch.Tensor, tuple[float, ...]]:
+        box = self.crop_box(arr, g, view, rng)
+        crop = crop_resize(np.asarray(arr["rgb"][g][view]), box, self.image_size)
+        if rng is not None:
+            lo, hi = 1.0 - self.colour, 1.0 + self.colour
+            for enhancer in (ImageEnhance.Brightness, ImageEnhance.Contrast, ImageEnhance.Color):
+                crop = enhancer(crop).enhance(float(rng.uniform(lo, hi)))
+            if rng.uniform() < self.blur_prob:
+                radius = float(rng.uniform(0.3, self.blur_radius))
+                crop = crop.filter(ImageFilter.GaussianBlur(radius))
+        return to_tensor(crop), box
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        s, g = self.index[i]
+        arr = self._shard(s)
+        rng = np.random.default_rng([self.seed, self.epoch, i])
+        views = int(arr["rgb"].shape[1])
+        view = int(rng.integers(views)) if self.augment else 0
+        image, box = self._image(arr, g, view, rng if self.augment else None)
+        wrist = np.asarray(arr["hand_joints"][g][0], dtype=np.float64)
+        rot, shift = camera_root_transform(arr["cam_T"][g][view], wrist)
+
+        def to_frame(x: np.ndarray) -> torch.Tensor:
+            rel = np.asarray(x, dtype=np.float64) @ rot.T + shift
+            return torch.from_numpy((rel * GF_SCALE).astype(np.float32))
+
+        total_q = arr["query_points"].shape[1]
+        sel = np.sort(rng.choice(total_q, size=self.queries_per_grasp,
+                                 replace=self.queries_per_grasp > total_q))
+        part = arr["hand_part"][g][sel].astype(np.int64)
+        part[part == FAR_PART] = -1
+        n_obj = arr["object_points"].shape[1]
+        obj_sel = np.sort(rng.choice(n_obj, size=self.num_object_points,
+                                     replace=self.num_object_points > n_obj))
+        obj = arr["object_points"][g][obj_sel].astype(np.float32) * np.float32(GF_SCALE)
+        return {
+            "image": image,
+            "query_points": to_frame(arr["query_points"][g][sel]),
+            "hand_sdf": torch.from_numpy(arr["hand_sdf"][g][sel].astype(np.float32)
+                                         * np.float32(GF_SCALE)),
+            "object_sdf": torch.from_numpy(arr["object_sdf"][g][sel].astype(np.float32)
+                                           * np.float32(GF_SCALE)),
+            "hand_part": torch.from_numpy(part),
+            "object_points": torch.from_numpy(obj),
+            "hand_joints": to_frame(arr["hand_joints"][g]),
+            "cam_rotation": torch.from_numpy(rot.astype(np.float32)),
+            "wrist_world": torch.from_numpy(wrist.astype(np.float32)),
+            "crop_box": torch.tensor(box, dtype=torch.float32),
+            "view": torch.tensor(view, dtype=torch.int64),
+            "index": torch.tensor(i, dtype=torch.int64),
+        }
+
+
+def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
+                 ) -> tuple[ImageGraspDataset, ImageGraspDataset | None]:
+    """Train (augmented) and validation (plain, ``data.val_grasps``) sets of a preset's
+    ``data`` section: ``image_size``, ``queries_per_grasp``, ``object_points``,
+    ``augment`` (default true) and optional ``crop_scale``, ``crop_shift``, ``colour``,
+    ``blur_prob``. The validation set is None when the dataset has no val split."""
+    dcfg = config["data"]
+    common: dict[str, Any] = {
+        "image_size": int(dcfg.get("image_size", 128)),
+        "queries_per_grasp": int(dcfg["queries_per_grasp"]),
+        "object_points": int(dcfg["object_points"]),
+    }
+    aug = {k: dcfg[k] for k in ("crop_scale", "crop_shift", "colour", "blur_prob") if k in dcfg}
+    train = ImageGraspDataset(root, "train", augment=bool(dcfg.get("augment", True)), seed=seed,
+                              **common, **aug)
+    try:
+        val: ImageGraspDataset | None = ImageGraspDataset(
+            root, "val", augment=False, seed=seed + 1,
+            max_grasps=int(dcfg.get("val_grasps", 256)), **common)
+    except FileNotFoundError:
+        val = None
+    return train, val
