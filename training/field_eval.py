@@ -46,7 +46,7 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
 
     from model.checkpoint import load_checkpoint
     from model.geometry.meshing import extract_mesh
-    from model.pipeline.field import LatentField, meshing_bounds
+    from model.pipeline.field import LatentField, hand_frame_bounds, meshing_bounds
     from training.dataset import GraspShardDataset
 
     torch.manual_seed(seed)
@@ -94,7 +94,8 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
             for latent in latents:
                 draws += 1
                 field = LatentField(net, latent, bf16=False)
-                mesh = extract_mesh(field.sdf("hand_sdf"), bounds, resolution=resolution,
+                box = hand_frame_bounds(net, latent, bounds)
+                mesh = extract_mesh(field.sdf("hand_sdf"), box, resolution=resolution,
                                     initial_resolution=32, keep_largest=False)
                 if len(mesh.faces) == 0:
                     failures["no_surface"] += 1

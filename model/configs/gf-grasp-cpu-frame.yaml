@@ -13,4 +13,5 @@ losses:
   part: {weight: 0.02, start: 0.4}
   frame: {weight: 0.1, kl: 1.0e-4}
 train:
-  steps: 4000
+  steps: 2500
+  val_every: 500

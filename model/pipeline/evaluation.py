@@ -302,10 +302,12 @@ def benchmark_meshing(generator: Any, clouds: Iterable[ArrayLike], num_grasps: i
     """The paper's dense two-stage 128³ meshing vs ours on the same latents.
 
     Dense: fp32, scene box [-1, 1]³ (the paper). Ours: adaptive, bf16, box around the
-    object. Returns queries and seconds per mode, the speed-ups and the Chamfer (cm²)
+    object (hand-frame fields: the box the latent's wrist frame puts the hand in).
+    Returns queries and seconds per mode, the speed-ups and the Chamfer (cm²)
     between the two hand meshes (metres).
     """
     from model.metrics.reconstruction import chamfer_distance_cm2
+    from model.pipeline.field import hand_frame_bounds
 
     rows = []
     cfg = generator.config
@@ -319,7 +321,8 @@ def benchmark_meshing(generator: Any, clouds: Iterable[ArrayLike], num_grasps: i
             cfg.bf16 = False
             dense = generator.decode_grasp(latent, (np.full(3, -1.0), np.full(3, 1.0)), 0, "dense")
             cfg.bf16 = bf16
-            ours = generator.decode_grasp(latent, _bounds(centred), 0, "adaptive")
+            ours = generator.decode_grasp(
+                latent, hand_frame_bounds(generator.net, latent, _bounds(centred)), 0, "adaptive")
             dense_s, ours_s = dense.mesh_seconds, ours.mesh_seconds
             chamfer = (chamfer_distance_cm2(dense.vertices_m, ours.vertices_m)
                        if len(dense.vertices_m) and len(ours.vertices_m) else float("nan"))

@@ -223,6 +223,36 @@ def meshing_bounds(object_points_gf: NDArray[np.floating],
     return lo, hi
 
 
+HAND_BOX_LOCAL_M = ((-0.045, -0.15, -0.105), (0.20, 0.04, 0.10))
+"""Box around the hand in its own wrist frame (metres): the extent of every hand of the
+training data (x -0.021..0.173, y -0.124..0.012, z -0.080..0.077) plus 2.5 cm."""
+
+
+def hand_frame_bounds(net: torch.nn.Module, latent: torch.Tensor,
+                      outer: tuple[NDArray[np.float64], NDArray[np.float64]]
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Meshing box of a hand-frame field's hand: :data:`HAND_BOX_LOCAL_M` placed by the
+    frame in ``latent``, as an axis-aligned GF box clipped to ``outer``.
+
+    Returns ``outer`` unchanged for fields without a hand frame (or when the placed box
+    misses ``outer``).
+    """
+    decoder = getattr(net, "decoder", None)
+    if decoder is None or getattr(decoder, "frame_head", None) is None:
+        return outer
+    with torch.no_grad():
+        rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())
+    lo_l, hi_l = (np.asarray(b, dtype=np.float64) for b in HAND_BOX_LOCAL_M)
+    corners = np.array([[x, y, z] for x in (lo_l[0], hi_l[0]) for y in (lo_l[1], hi_l[1])
+                        for z in (lo_l[2], hi_l[2])]) * GF_SCALE
+    placed = corners @ rot[0].double().numpy().T + wrist[0].double().numpy()
+    lo = np.maximum(placed.min(axis=0), outer[0])
+    hi = np.minimum(placed.max(axis=0), outer[1])
+    if np.any(hi <= lo):
+        return outer
+    return lo, hi
+
+
 def extract_hand_mesh(field: LatentField, bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
                       mode: Literal["adaptive", "dense"] = "adaptive", resolution: int = 128,
                       initial_resolution: int = 32, lipschitz: float = 1.0) -> MeshResult:

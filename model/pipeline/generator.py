@@ -29,7 +29,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from model.geometry.frames import GF_SCALE
 from model.hand import HandModel, load_hand_model
-from model.pipeline.field import LatentField, extract_hand_mesh, meshing_bounds, vertex_parts
+from model.pipeline.field import (
+    LatentField,
+    extract_hand_mesh,
+    hand_frame_bounds,
+    meshing_bounds,
+    vertex_parts,
+)
 from model.pipeline.fitting import FitConfig, fit_hand
 from model.pipeline.refine import CloudSDF, RefineConfig, estimate_normals, orient_normals, refine_hands
 from model.pipeline.results import FittedHand, GenerationResult, Grasp, HandParams
@@ -234,7 +240,9 @@ class Generator:
         bounds = meshing_bounds(centred * GF_SCALE)
         decoded, failed, queries = [], 0, 0
         for k in range(num_grasps):
-            d = self.decode_grasp(latents[k], bounds, seed + k)
+            # Hand-frame fields: mesh only the box the frame puts the hand in.
+            d = self.decode_grasp(latents[k], hand_frame_bounds(self.net, latents[k], bounds),
+                                  seed + k)
             queries += d.num_queries + d.part_queries
             parts_seen = len(np.unique(d.parts))
             if len(d.vertices_m) < MIN_HAND_VERTICES or parts_seen < 1:

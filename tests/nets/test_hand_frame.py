@@ -86,3 +86,26 @@ def test_fast_field_path_matches_decoder_for_hand_frame_fields() -> None:
         np.testing.assert_allclose(fast.hand_sdf, slow.hand_sdf, atol=1e-6)
         np.testing.assert_allclose(fast.object_sdf, slow.object_sdf, atol=1e-6)
         np.testing.assert_allclose(fast.part_logits, slow.part_logits, atol=1e-5)
+
+
+def test_hand_frame_bounds_place_the_local_hand_box() -> None:
+    from model.geometry.frames import GF_SCALE
+    from model.pipeline.field import HAND_BOX_LOCAL_M, hand_frame_bounds
+
+    torch.manual_seed(0)
+    net = GraspingFieldVAE.from_config(SMALL).eval()
+    rot = torch.eye(3)[None]
+    wrist = torch.tensor([[0.1, -0.2, 0.05]])
+    latent = torch.cat([torch.zeros(1, 16), frame_vector(rot, wrist), torch.zeros(1, 16)], dim=1)
+    outer = (np.full(3, -1.0), np.full(3, 1.0))
+    lo, hi = hand_frame_bounds(net, latent[0], outer)
+    np.testing.assert_allclose(lo, np.array(HAND_BOX_LOCAL_M[0]) * GF_SCALE + wrist[0].numpy(),
+                               atol=1e-6)
+    np.testing.assert_allclose(hi, np.array(HAND_BOX_LOCAL_M[1]) * GF_SCALE + wrist[0].numpy(),
+                               atol=1e-6)
+    # clipped to the outer box; a box that misses it falls back to the outer box
+    small = (np.full(3, -0.1), np.full(3, 0.1))
+    lo2, hi2 = hand_frame_bounds(net, latent[0], small)
+    assert np.all(lo2 >= -0.1) and np.all(hi2 <= 0.1)
+    far = torch.cat([torch.zeros(1, 16), frame_vector(rot, wrist + 5.0), torch.zeros(1, 16)], 1)
+    assert hand_frame_bounds(net, far[0], small) == small
