@@ -50,6 +50,7 @@ def default_generator_factory(path: Path, hand_model_path: Path | None,
     from model.checkpoint import read_metadata
     from model.hand import load_hand_model
     from model.pipeline.generator import Generator
+    from model.pipeline.reconstruct import is_image_checkpoint
 
     hand = load_hand_model(hand_model_path) if hand_model_path is not None else None
     if is_image_checkpoint(read_metadata(path)):
@@ -57,11 +58,6 @@ def default_generator_factory(path: Path, hand_model_path: Path | None,
 
         return Reconstructor.from_checkpoint(path, hand=hand)  # type: ignore[return-value]
     return Generator.from_checkpoint(path, hand=hand)
-
-
-def is_image_checkpoint(metadata: dict[str, Any]) -> bool:
-    """True for a single-image reconstruction checkpoint (``model.type: gf_image``)."""
-    return ((metadata.get("config") or {}).get("model") or {}).get("type") == "gf_image"
 
 
 @dataclass

@@ -74,6 +74,10 @@ class ImageGraspDataset(GraspShardDataset):
         Brightness, contrast and saturation factors are drawn from ``1 ± colour``.
     blur_prob, blur_radius : float
         Probability of a Gaussian blur and its largest radius (pixels of the crop).
+    cache_shards : int
+        Shards kept open per process.
+    extra_keys : tuple of str
+        More shard arrays to read for :meth:`grasp` (e.g. hand parameters for evaluation).
 
     Notes
     -----
@@ -89,11 +93,11 @@ class ImageGraspDataset(GraspShardDataset):
                  augment: bool = False, seed: int = 0, max_grasps: int | None = None,
                  crop_scale: tuple[float, float] = (1.15, 1.45), crop_shift: float = 0.08,
                  colour: float = 0.3, blur_prob: float = 0.3, blur_radius: float = 1.5,
-                 cache_shards: int = 2):
+                 cache_shards: int = 2, extra_keys: tuple[str, ...] = ()):
         super().__init__(root, split, queries_per_grasp=queries_per_grasp,
                          object_points=object_points, seed=seed, max_grasps=max_grasps,
                          cache_shards=cache_shards)
-        self.keys = ITEM_KEYS + IMAGE_KEYS
+        self.keys = ITEM_KEYS + IMAGE_KEYS + tuple(extra_keys)
         with np.load(self.paths[0], allow_pickle=False) as npz:
             if "rgb" not in npz.files:
                 raise KeyError(f"{self.paths[0]} has no renders (rgb); build the dataset with "

@@ -288,6 +288,19 @@ class Reconstructor:
                    "hand_model": self.hand.name})
 
 
+def is_image_checkpoint(metadata: dict[str, Any]) -> bool:
+    """True for a single-image reconstruction checkpoint's metadata (``model.type: gf_image``)."""
+    return ((metadata.get("config") or {}).get("model") or {}).get("type") == "gf_image"
+
+
+def bundled_reconstruction_checkpoints() -> list[Path]:
+    """The reconstruction checkpoints bundled in ``model/checkpoints/`` (sorted by name)."""
+    from model.checkpoint import read_metadata
+
+    folder = Path(__file__).resolve().parents[1] / "checkpoints"
+    return [p for p in sorted(folder.glob("*.safetensors")) if is_image_checkpoint(read_metadata(p))]
+
+
 def default_reconstruction_checkpoint() -> Path:
     """The bundled reconstruction checkpoint (``model/checkpoints/gf-recon-v1.safetensors``).
 

@@ -21,15 +21,21 @@ from PIL import Image
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from conftest import make_settings
 from service_doubles import HandPlacingDouble, write_checkpoint
 from tiny_recon import sphere_scene_image, write_tiny_recon_checkpoint
 
 from model.checkpoint import read_metadata
 from model.pipeline.fitting import FitConfig
-from model.pipeline.reconstruct import Reconstructor, ReconstructorConfig
+from model.pipeline.reconstruct import Reconstructor, ReconstructorConfig, is_image_checkpoint
+from service.core.config import Settings
 from service.main import create_app
-from service.registry import is_image_checkpoint
+
+
+def make_settings(model_dir: Path, **overrides: Any) -> Settings:
+    values: dict[str, Any] = {"model_dir": model_dir, "workers": 1, "torch_threads": 1,
+                              "queue": 8, "max_points": 3000, "timeout_s": 60.0}
+    return Settings(**(values | overrides))
+
 
 FAST = ReconstructorConfig(resolution=40, fit=FitConfig(num_inits=1, rigid_steps=5, full_steps=5))
 

@@ -27,8 +27,15 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def add_fake_renders(root: str | Path, views: int = 2, size: int = 64, seed: int = 0) -> Path:
-    """Rewrite every shard of ``root`` with render arrays added (uncompressed)."""
+    """Rewrite every shard of ``root`` with render arrays added (uncompressed), and write
+    ``objects/sphere.npz`` (a 6.5 cm icosphere: the fake spheres are 5-8 cm)."""
+    import trimesh
+
     root = Path(root)
+    (root / "objects").mkdir(exist_ok=True)
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.065)
+    np.savez(root / "objects" / "sphere.npz", vertices=sphere.vertices.astype(np.float32),
+             faces=sphere.faces.astype(np.int32), category="ball")
     rng = np.random.default_rng(seed)
     f = size * 1.4
     K = np.array([[f, 0, size / 2 - 0.5], [0, f, size / 2 - 0.5], [0, 0, 1]], dtype=np.float32)

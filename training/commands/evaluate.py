@@ -1,13 +1,21 @@
-"""``graspfield eval``: the paper's Table 1 (grasp synthesis) for a checkpoint.
+"""``graspfield eval``: the paper's Table 1 (grasp synthesis) or Table 2 (reconstruction).
 
 ::
 
     graspfield eval --checkpoint run/best.safetensors --data DATA --split test
     graspfield eval --checkpoint run/best.safetensors --objects my_meshes/ --samples-per-object 5
+    graspfield eval --task reconstruct --data DATA --split test \
+        --checkpoint runs/gf-recon/best.safetensors --checkpoint runs/gf-recon-2de/best.safetensors
 
-Columns GT (the dataset's stored grasps; ``--split`` only), Baseline (``--baseline``),
-GF and GF + refinement. Prints the Markdown table and writes ``OUT/eval.json`` and
-``OUT/eval.md``.
+Grasp synthesis (``--task grasp``, default): columns GT (the dataset's stored grasps;
+``--split`` only), Baseline (``--baseline``), GF and GF + refinement; writes
+``OUT/eval.json`` and ``OUT/eval.md``.
+
+Reconstruction (``--task reconstruct``): one row per image checkpoint (GF, GF-2De, +L, from
+its config) and one per fitted hand (GF-MANO); hand/object Chamfer, joint error,
+intersection, contact — aligned as the paper and unaligned (:mod:`training.recon_eval`);
+``--checkpoint`` may be repeated (default: every bundled reconstruction checkpoint); writes
+``OUT/eval_reconstruct.json`` and ``OUT/eval_reconstruct.md``.
 """
 
 from __future__ import annotations
@@ -19,8 +27,10 @@ import typer
 
 
 def evaluate(
-    checkpoint: Annotated[Path | None, typer.Option(help="GF checkpoint (default: bundled).")]
-    = None,
+    checkpoint: Annotated[list[Path] | None, typer.Option(
+        help="GF checkpoint (default: bundled); repeatable with --task reconstruct.")] = None,
+    task: Annotated[str, typer.Option(help="grasp (Table 1) or reconstruct (Table 2).")]
+    = "grasp",
     data: Annotated[Path | None, typer.Option(help="Dataset directory (with --split).")] = None,
     split: Annotated[str | None, typer.Option(help="Dataset split, e.g. test.")] = None,
     objects: Annotated[Path | None, typer.Option(help="Any folder of meshes (no GT).")] = None,
@@ -32,8 +42,11 @@ def evaluate(
     seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
     resolution: Annotated[int, typer.Option(help="Meshing grid points per axis.")] = 128,
     threads: Annotated[int, typer.Option(help="torch threads.")] = 1,
+    max_grasps: Annotated[int | None, typer.Option(
+        help="--task reconstruct: evaluate the first N grasps of the split.")] = None,
 ) -> None:
-    """Evaluate grasp synthesis: contact, intersection, simulation, diversity, time."""
+    """Evaluate grasp synthesis (contact, intersection, simulation, diversity, time) or
+    single-image reconstruction (--task reconstruct)."""
     import torch
 
     from model.checkpoint import load_checkpoint
@@ -47,6 +60,14 @@ def evaluate(
     from model.pipeline.generator import Generator, GeneratorConfig, default_checkpoint
 
     torch.set_num_threads(threads)
+    if task == "reconstruct":
+        _evaluate_reconstruction(list(checkpoint or []), data, split or "test", out, resolution,
+                                 max_grasps, seed)
+        return
+    if task != "grasp":
+        raise typer.BadParameter(f"--task must be grasp or reconstruct, got {task!r}")
+    if checkpoint is not None and len(checkpoint) > 1:
+        raise typer.BadParameter("--task grasp takes one --checkpoint")
     if (objects is None) == (split is None):
         raise typer.BadParameter("give exactly one of --split (with --data) or --objects")
     if split is not None:
@@ -57,7 +78,7 @@ def evaluate(
         objs = folder_objects(objects, max_objects)  # type: ignore[arg-type]
     if not objs:
         raise typer.BadParameter("no objects to evaluate")
-    gen = Generator.from_checkpoint(checkpoint or default_checkpoint(),
+    gen = Generator.from_checkpoint(checkpoint[0] if checkpoint else default_checkpoint(),
                                     config=GeneratorConfig(resolution=resolution))
     base = load_checkpoint(baseline).model if baseline is not None else None
     report = evaluate_grasp_synthesis(gen, objs, samples_per_object, seed, base, simulate,
@@ -67,4 +88,39 @@ def evaluate(
                         "objects": str(objects) if objects else None}
     json_path, md_path = save_report(report, out)
     typer.echo(markdown_table(report))
+    typer.echo(f"wrote {json_path} and {md_path}")
+
+
+def _evaluate_reconstruction(checkpoints: list[Path], data: Path | None, split: str, out: Path,
+                             resolution: int, max_grasps: int | None, seed: int) -> None:
+    from model.pipeline.reconstruct import (
+        Reconstructor,
+        ReconstructorConfig,
+        bundled_reconstruction_checkpoints,
+    )
+    from training.recon_eval import (
+        evaluate_reconstruction,
+        markdown_tables,
+        save_reconstruction_report,
+        variant_label,
+    )
+
+    if data is None:
+        raise typer.BadParameter("--task reconstruct needs --data DIR (a dataset with renders)")
+    if not checkpoints:
+        checkpoints = bundled_reconstruction_checkpoints()
+    if not checkpoints:
+        raise typer.BadParameter("no reconstruction checkpoint given or bundled")
+    models: dict[str, Reconstructor] = {}
+    for path in checkpoints:
+        rec = Reconstructor.from_checkpoint(path, config=ReconstructorConfig(resolution=resolution))
+        label = variant_label(rec.metadata.get("config") or {})
+        models[label if label not in models else f"{label} [{path.stem}]"] = rec
+    report = evaluate_reconstruction(models, data, split, max_grasps=max_grasps, seed=seed,
+                                     progress=typer.echo)
+    report["checkpoints"] = {label: {"path": str(rec.checkpoint_path), **rec.info}
+                             for label, rec in models.items()}
+    report["resolution"] = resolution
+    json_path, md_path = save_reconstruction_report(report, out)
+    typer.echo(markdown_tables(report))
     typer.echo(f"wrote {json_path} and {md_path}")
