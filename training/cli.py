@@ -24,6 +24,7 @@ _COMMANDS: list[tuple[str, str, str]] = [
     ("generate", "training.commands.generate", "generate"),
     ("eval", "training.commands.evaluate", "evaluate"),
     ("eval-field", "training.commands.field_eval", "field_eval"),
+    ("fit-prior", "training.commands.prior", "fit_prior"),
     ("bench", "training.commands.bench", "bench"),
     ("serve", "training.commands.serve", "serve"),
 ]

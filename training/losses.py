@@ -166,6 +166,46 @@ def frame_loss(rotation: torch.Tensor, wrist: torch.Tensor, target_rotation: tor
     return (pred - true).norm(dim=-1).mean()
 
 
+def free_space_points(hand_points: torch.Tensor, rotation: torch.Tensor, wrist: torch.Tensor,
+                      box_local: tuple[tuple[float, float, float], tuple[float, float, float]],
+                      num: int, min_distance: float, generator: torch.Generator | None = None
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points certainly outside the hand, with no stored SDF needed.
+
+    Uniform in the hand's box (``box_local``, hand frame, GF units) placed by the true
+    frame; a point farther than ``min_distance`` from every hand surface sample is outside
+    the hand (no hand part is thicker than twice that), so its clamped hand SDF is ``+δ``
+    as long as ``min_distance`` minus the sample spacing exceeds δ.
+
+    Parameters
+    ----------
+    hand_points : (B, N, 3) GF frame, hand surface samples
+    rotation, wrist : (B, 3, 3), (B, 3) GF units, the true hand frame
+    box_local : GF units
+    num : points drawn per grasp
+    min_distance : GF units
+
+    Returns
+    -------
+    points (B, num, 3) GF frame, weight (B, num) float 0/1 (1 = certainly free)
+    """
+    b = hand_points.shape[0]
+    lo = torch.tensor(box_local[0], dtype=hand_points.dtype, device=hand_points.device)
+    hi = torch.tensor(box_local[1], dtype=hand_points.dtype, device=hand_points.device)
+    u = torch.rand(b, num, 3, generator=generator).to(hand_points)
+    local = lo + u * (hi - lo)
+    points = local @ rotation.transpose(1, 2) + wrist[:, None, :]
+    dist = torch.cdist(points, hand_points).min(dim=2).values
+    return points, (dist > min_distance).float()
+
+
+def free_space_loss(pred_hand: torch.Tensor, weight: torch.Tensor,
+                    delta: float = DEFAULT_CLAMP_GF) -> torch.Tensor:
+    """Clamped L1 against ``+δ`` at certainly-free points: mean of ``δ - clamp(pred)``."""
+    err = delta - pred_hand.clamp(-delta, delta)
+    return (err * weight).sum() / weight.sum().clamp_min(1.0)
+
+
 def hand_parameter_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor]
                         ) -> torch.Tensor:
     """Baseline: mean squared error on ``hand_pose`` (rad) and ``betas``."""

@@ -198,6 +198,7 @@ class Trainer:
             GF-unit terms (``hand``, ``object``, ``kl``, ``part``, ...) and ``total``.
         """
         model = self.model if train else self.net
+        free_weight: torch.Tensor | None = None
         with self._autocast():
             if self.kind == "baseline":
                 out = model(batch["object_points"], batch["hand_points"], sample_posterior=train)
@@ -205,9 +206,16 @@ class Trainer:
                 out = model(batch["image"], batch["query_points"], batch["object_points"])
             else:
                 frame = (batch["hand_rotation"], batch["wrist"]) if "wrist" in batch else None
-                out = model(batch["object_points"], batch["hand_points"], batch["query_points"],
+                queries, free_weight = self._with_free_space(batch)
+                out = model(batch["object_points"], batch["hand_points"], queries,
                             sample_posterior=train, frame=frame)
         out = {k: v.float() for k, v in out.items()}
+        if free_weight is not None:
+            q = batch["query_points"].shape[1]
+            free_sdf = out["hand_sdf"][:, q:]
+            for key in ("hand_sdf", "object_sdf", "part_logits"):
+                if key in out:
+                    out[key] = out[key][:, :q]
         terms: dict[str, torch.Tensor] = {"kl": L.kl_divergence(out["mu"], out["log_std"])
                                           if "mu" in out else out["hand_sdf"].new_zeros(())}
         lcfg = self.config["losses"]
@@ -225,6 +233,9 @@ class Trainer:
                                         batch["object_sdf"], self.delta, bool(weights["mask"]))
             terms.update(rec)
             total = rec["hand"] + rec["object"]
+            if free_weight is not None:
+                terms["free_space"] = L.free_space_loss(free_sdf, free_weight, self.delta)
+                total = total + float(lcfg["free_space"]["weight"]) * terms["free_space"]
             if "frame_wrist" in out:  # the frame prior's reconstruction of the true frame
                 terms["frame"] = L.frame_loss(out["frame_rotation"], out["frame_wrist"],
                                               batch["hand_rotation"], batch["wrist"])
@@ -252,6 +263,28 @@ class Trainer:
                         out[f"{key}_sdf"], batch[f"{key}_sdf"], self.delta)
         terms["total"] = total + weights["kl"] * terms["kl"]
         return terms
+
+    def _with_free_space(self, batch: Mapping[str, torch.Tensor]
+                         ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The batch's queries plus certainly-free points of the hand box, and their mask.
+
+        The stored queries lie near the surfaces (95 %) or in the scene box, so without
+        these the field far from the hand is unsupervised and grows negative blobs there
+        (measured: docs/MODEL_CARD.md). ``losses.free_space``: ``weight`` (0 = off),
+        ``points`` per grasp, uniform in :data:`model.pipeline.field.HAND_BOX_LOCAL_M`
+        placed by the true frame, kept farther than ``min_distance_m`` from every hand
+        surface sample. Drawn with the global torch RNG, which the trainer seeds per step.
+        """
+        cfg = self.config["losses"].get("free_space", {})
+        if "wrist" not in batch or float(cfg.get("weight", 0.0)) <= 0:
+            return batch["query_points"], None
+        from model.pipeline.field import HAND_BOX_LOCAL_M
+
+        box = tuple(tuple(v * GF_SCALE for v in corner) for corner in HAND_BOX_LOCAL_M)
+        points, weight = L.free_space_points(
+            batch["hand_points"], batch["hand_rotation"], batch["wrist"], box,  # type: ignore[arg-type]
+            int(cfg.get("points", 512)), float(cfg.get("min_distance_m", 0.02)) * GF_SCALE)
+        return torch.cat([batch["query_points"], points], dim=1), weight
 
     # ------------------------------------------------------------------ loop
     def _batches(self, epoch: int, position: int) -> DataLoader:

@@ -10,8 +10,12 @@ model:
   frame_prior: {latent_dim: 16, hidden: 256}
 losses:
   kl: {weight: 5.0e-5}
-  part: {weight: 0.02, start: 0.4}
+  part: {weight: 0.02, start: 0.25}
   frame: {weight: 0.1, kl: 1.0e-4}
+  # Hand SDF = +delta at 512 random points of the hand box farther than 2 cm from the hand:
+  # without it the posterior reconstructions at step 500 had negative blobs 7-15 cm from the
+  # hand (largest component = the hand, median 3.6 mm from it; 5+ extra components).
+  free_space: {weight: 1.0, points: 512, min_distance_m: 0.02}
 train:
-  steps: 2500
+  steps: 2200
   val_every: 500

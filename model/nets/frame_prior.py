@@ -38,6 +38,10 @@ class FramePrior(nn.Module):
         self.latent_dim = int(latent_dim)
         self.encoder = _mlp(FRAME_DIM + object_dim, hidden, 2 * self.latent_dim)
         self.decoder = _mlp(self.latent_dim + object_dim, hidden, FRAME_DIM)
+        # Sampling distribution of u: N(0, I) until an ex-post fit replaces it
+        # (training/expost.py): u = prior_mean + prior_scale_tril @ eps.
+        self.register_buffer("prior_mean", torch.zeros(self.latent_dim))
+        self.register_buffer("prior_scale_tril", torch.eye(self.latent_dim))
 
     def encode(self, frame: torch.Tensor, object_code: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -52,6 +56,8 @@ class FramePrior(nn.Module):
         return frame_vector(rot, raw[:, :3])
 
     def sample(self, object_code: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-        """One frame vector per row of ``object_code`` from the prior, ``u ~ N(0, I)``."""
-        u = torch.randn(object_code.shape[0], self.latent_dim, generator=generator)
+        """One frame vector per row of ``object_code``, ``u`` from the sampling prior
+        (``N(prior_mean, L L^T)``; ``N(0, I)`` unless fitted ex post)."""
+        eps = torch.randn(object_code.shape[0], self.latent_dim, generator=generator)
+        u = eps @ self.prior_scale_tril.T.float().cpu() + self.prior_mean.float().cpu()
         return self.decode(u.to(object_code), object_code)

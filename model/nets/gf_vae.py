@@ -72,6 +72,11 @@ class GraspingFieldVAE(nn.Module):
                                         log_std_offset=float(encoder.get("log_std_offset", 0.0)))
         self.decoder = build_decoder(self.latent_dim, decoder,
                                      hand_frame=hand_latent_dim if self.has_frame else None)
+        if self.has_frame:
+            # Sampling distribution of z_hand: N(0, I) until an ex-post fit to the training
+            # posteriors replaces it (training/expost.py): z = prior_mean + L @ eps.
+            self.register_buffer("prior_mean", torch.zeros(hand_latent_dim))
+            self.register_buffer("prior_scale_tril", torch.eye(hand_latent_dim))
         fp = dict(frame_prior or {})
         self.frame_prior = FramePrior(object_dim, int(fp.get("latent_dim", 16)),
                                       int(fp.get("hidden", 256))) if self.has_frame else None
@@ -86,6 +91,16 @@ class GraspingFieldVAE(nn.Module):
             decoder=cfg.get("decoder"),
             frame_prior=cfg.get("frame_prior"),
         )
+
+    def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True,
+                        assign: bool = False) -> Any:
+        """As :meth:`torch.nn.Module.load_state_dict`; a state without the sampling-prior
+        buffers (saved before an ex-post fit existed) keeps the standard normal prior."""
+        state = dict(state_dict)
+        for key, value in self.state_dict().items():
+            if key.endswith(("prior_mean", "prior_scale_tril")) and key not in state:
+                state[key] = value
+        return super().load_state_dict(state, strict=strict, assign=assign)
 
     def encode_object(self, object_points: torch.Tensor) -> torch.Tensor:
         """Object code.
@@ -160,11 +175,15 @@ class GraspingFieldVAE(nn.Module):
         (B * num, latent_dim) float
             Object-major: rows ``i * num ... (i + 1) * num - 1`` belong to object ``i``;
             columns ``[z_hand, object_code]`` (hand-frame fields: ``[z_hand, frame,
-            object_code]`` with the frame drawn from the :class:`FramePrior`).
+            object_code]`` with the frame drawn from the :class:`FramePrior`, and ``z_hand``
+            from the sampling prior ``N(prior_mean, L L^T)``: ``N(0, I)`` unless fitted ex
+            post, see ``training/expost.py``).
         """
         gen = torch.Generator(device="cpu").manual_seed(int(seed))
         b = object_code.shape[0]
         z = torch.randn(b * num, self.hand_latent_dim, generator=gen, dtype=torch.float32)
+        if self.has_frame:
+            z = z @ self.prior_scale_tril.T.float().cpu() + self.prior_mean.float().cpu()
         z = z.to(device=object_code.device, dtype=object_code.dtype)
         codes = object_code.repeat_interleave(num, dim=0)
         if self.frame_prior is None:

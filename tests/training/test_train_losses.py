@@ -47,3 +47,19 @@ def test_interpenetration_and_contact() -> None:
     # only points on the predicted hand surface (|h| < delta) count
     c = L.contact_loss(torch.tensor([[0.0, 0.5]]), torch.tensor([[0.03, 0.0]]), 0.005, 0.03)
     assert float(c) == pytest.approx(0.005)
+
+
+def test_free_space_points_are_far_from_the_hand_and_pull_the_sdf_up() -> None:
+    from training.losses import free_space_loss, free_space_points
+
+    gen = torch.Generator().manual_seed(0)
+    hand = torch.nn.functional.normalize(torch.randn(1, 2000, 3, generator=gen), dim=-1) * 0.1
+    rot, wrist = torch.eye(3)[None], torch.zeros(1, 3)
+    box = ((-0.3, -0.3, -0.3), (0.3, 0.3, 0.3))
+    pts, w = free_space_points(hand, rot, wrist, box, 500, 0.06, generator=gen)
+    assert pts.shape == (1, 500, 3) and 0 < w.sum() < 500
+    dist = torch.cdist(pts, hand).min(-1).values
+    assert torch.all(dist[w > 0] > 0.06) and torch.all(dist[w == 0] <= 0.06)
+    delta = 0.03
+    assert float(free_space_loss(torch.full((1, 500), 0.05), w, delta)) == 0.0
+    assert abs(float(free_space_loss(torch.full((1, 500), -0.05), w, delta)) - 2 * delta) < 1e-6

@@ -123,6 +123,7 @@ def test_hand_frame_field_trains_and_resumes_bit_exact(fake_dataset: Path, tiny_
     cfg = load_config(tiny_preset)
     cfg["model"]["decoder"]["hand_frame"] = True
     cfg["model"]["frame_prior"] = {"latent_dim": 4, "hidden": 16}
+    cfg["losses"]["free_space"] = {"weight": 1.0, "points": 32, "min_distance_m": 0.02}
     full = Trainer(cfg, fake_dataset, tmp_path / "full", progress=False)
     full.fit()
     first = Trainer(cfg, fake_dataset, tmp_path / "split", progress=False)
@@ -134,6 +135,7 @@ def test_hand_frame_field_trains_and_resumes_bit_exact(fake_dataset: Path, tiny_
     assert all(torch.equal(a[k], b[k]) for k in a)
     records = [json.loads(x) for x in (tmp_path / "full" / "metrics.jsonl").open()]
     logged = [r for r in records if "frame_m" in r]
-    assert logged and all(r["frame_m"] > 0 and "frame_kl" in r for r in logged)
+    assert logged and all(r["frame_m"] > 0 and "frame_kl" in r and "free_space" in r
+                          for r in logged)
     assert any("val_frame_m" in r for r in records) or any(r.get("event") == "val"
                                                            for r in records)
