@@ -115,3 +115,20 @@ def test_from_checkpoint_refuses_a_grasp_checkpoint(tmp_path: Path) -> None:
     path = save_checkpoint(tmp_path / "g.safetensors", build_model(cfg), {"config": cfg})
     with pytest.raises(ValueError, match="not an image"):
         Reconstructor.from_checkpoint(path)
+
+
+def test_crop_resize_fills_outside_with_the_background() -> None:
+    from model.pipeline.image_io import crop_resize, project_points, tight_box
+
+    image = np.zeros((40, 40, 3), np.uint8)
+    image[:] = (10, 200, 30)
+    image[10:20, 10:20] = (250, 0, 0)
+    crop = np.asarray(crop_resize(image, (-20.0, -20.0, 20.0, 20.0), 20))
+    assert crop.shape == (20, 20, 3)
+    assert crop[2, 2].tolist() == [10, 200, 30]  # outside the image: border colour
+    assert crop[15, 15].tolist() == [250, 0, 0]  # pixel (15, 15) of the image
+    # Projection: a point 1 m ahead on the optical axis lands on the principal point.
+    K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
+    uv = project_points([[0, 0, 1.0], [0.1, 0, 1.0], [0, 0, -1.0]], K, np.eye(4))
+    np.testing.assert_allclose(uv, [[32, 24], [42, 24]])  # behind the camera: dropped
+    assert tight_box(uv) == (32.0, 24.0, 42.0, 24.0)
