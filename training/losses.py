@@ -15,7 +15,7 @@ DEFAULT_CLAMP_GF = 0.01 * GF_SCALE
 
 
 def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = DEFAULT_CLAMP_GF,
-               weight: torch.Tensor | None = None) -> torch.Tensor:
+               weight: torch.Tensor | None = None, pass_through: bool = False) -> torch.Tensor:
     """Mean of ``|clamp(pred) - clamp(target)|``, clamp to ``[-delta, delta]``.
 
     Parameters
@@ -25,12 +25,23 @@ def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = DEFAULT_
         Clamp, GF units.
     weight : (B, Q) float, optional
         0/1 mask of supervised points; the mean runs over supervised points only.
+    pass_through : bool
+        Do not clamp the prediction where the target lies inside the band. The paper's
+        form has zero gradient wherever the prediction left the band, so a network that
+        overshoots to ``> delta`` everywhere (measured: early in a run with free-space
+        points) never comes back; with ``pass_through`` such points keep a gradient.
+        Identical value whenever the prediction is inside the band.
 
     Returns
     -------
     () float, GF units
     """
-    err = (pred.clamp(-delta, delta) - target.clamp(-delta, delta)).abs()
+    if pass_through:
+        inside = target.abs() < delta
+        pred_c = torch.where(inside, pred, pred.clamp(-delta, delta))
+    else:
+        pred_c = pred.clamp(-delta, delta)
+    err = (pred_c - target.clamp(-delta, delta)).abs()
     if weight is None:
         return err.mean()
     return (err * weight).sum() / weight.sum().clamp_min(1.0)
@@ -58,8 +69,8 @@ def other_mesh_masks(hand_sdf: torch.Tensor, object_sdf: torch.Tensor
 
 def reconstruction_loss(pred_hand: torch.Tensor, pred_object: torch.Tensor,
                         hand_sdf: torch.Tensor, object_sdf: torch.Tensor,
-                        delta: float = DEFAULT_CLAMP_GF, mask: bool = True
-                        ) -> dict[str, torch.Tensor]:
+                        delta: float = DEFAULT_CLAMP_GF, mask: bool = True,
+                        pass_through: bool = False) -> dict[str, torch.Tensor]:
     """L_rec for both SDFs with the optional other-mesh mask.
 
     Parameters
@@ -69,6 +80,8 @@ def reconstruction_loss(pred_hand: torch.Tensor, pred_object: torch.Tensor,
         Clamp, GF units.
     mask : bool
         Apply :func:`other_mesh_masks`.
+    pass_through : bool
+        See :func:`clamped_l1`.
 
     Returns
     -------
@@ -80,8 +93,8 @@ def reconstruction_loss(pred_hand: torch.Tensor, pred_object: torch.Tensor,
     else:
         w_hand = w_object = None
     return {
-        "hand": clamped_l1(pred_hand, hand_sdf, delta, w_hand),
-        "object": clamped_l1(pred_object, object_sdf, delta, w_object),
+        "hand": clamped_l1(pred_hand, hand_sdf, delta, w_hand, pass_through),
+        "object": clamped_l1(pred_object, object_sdf, delta, w_object, pass_through),
     }
 
 

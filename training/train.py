@@ -230,7 +230,8 @@ class Trainer:
                      + float(lcfg.get("params", {}).get("weight", 0.1)) * terms["params"])
         else:
             rec = L.reconstruction_loss(out["hand_sdf"], out["object_sdf"], batch["hand_sdf"],
-                                        batch["object_sdf"], self.delta, bool(weights["mask"]))
+                                        batch["object_sdf"], self.delta, bool(weights["mask"]),
+                                        bool(self.config["train"].get("clamp_pass_through")))
             terms.update(rec)
             total = rec["hand"] + rec["object"]
             if free_weight is not None:
@@ -271,12 +272,15 @@ class Trainer:
         The stored queries lie near the surfaces (95 %) or in the scene box, so without
         these the field far from the hand is unsupervised and grows negative blobs there
         (measured: docs/MODEL_CARD.md). ``losses.free_space``: ``weight`` (0 = off),
-        ``points`` per grasp, uniform in :data:`model.pipeline.field.HAND_BOX_LOCAL_M`
-        placed by the true frame, kept farther than ``min_distance_m`` from every hand
-        surface sample. Drawn with the global torch RNG, which the trainer seeds per step.
+        ``start`` (fraction of the run), ``points`` per grasp, uniform in
+        :data:`model.pipeline.field.HAND_BOX_LOCAL_M` placed by the true frame, kept
+        farther than ``min_distance_m`` from every hand surface sample. Drawn with the
+        global torch RNG, which the trainer seeds per step.
         """
         cfg = self.config["losses"].get("free_space", {})
-        if "wrist" not in batch or float(cfg.get("weight", 0.0)) <= 0:
+        start = float(cfg.get("start", 0.0))
+        if ("wrist" not in batch or float(cfg.get("weight", 0.0)) <= 0
+                or self.step < start * self.total_steps):
             return batch["query_points"], None
         from model.pipeline.field import HAND_BOX_LOCAL_M
 

@@ -15,7 +15,11 @@ losses:
   # Hand SDF = +delta at 512 random points of the hand box farther than 2 cm from the hand:
   # without it the posterior reconstructions at step 500 had negative blobs 7-15 cm from the
   # hand (largest component = the hand, median 3.6 mm from it; 5+ extra components).
-  free_space: {weight: 1.0, points: 512, min_distance_m: 0.02}
+  # Switched on after 10 % of the run, with pass-through clamping (train.clamp_pass_through):
+  # from step 0 with the paper's clamp, the field went to "outside everywhere" by step 20
+  # and stayed there (hand L1 7.5 mm = the all-outside value), its gradient cut by the clamp.
+  free_space: {weight: 1.0, start: 0.1, points: 512, min_distance_m: 0.02}
 train:
+  clamp_pass_through: true
   steps: 2200
   val_every: 500

@@ -63,3 +63,19 @@ def test_free_space_points_are_far_from_the_hand_and_pull_the_sdf_up() -> None:
     delta = 0.03
     assert float(free_space_loss(torch.full((1, 500), 0.05), w, delta)) == 0.0
     assert abs(float(free_space_loss(torch.full((1, 500), -0.05), w, delta)) - 2 * delta) < 1e-6
+
+
+def test_pass_through_clamp_keeps_a_gradient_beyond_the_band() -> None:
+    delta = 0.03
+    target = torch.tensor([[0.0, 0.01, 0.2]])
+    pred = torch.tensor([[0.05, 0.02, 0.1]], requires_grad=True)
+    L.clamped_l1(pred, target, delta).backward()
+    assert pred.grad is not None and float(pred.grad[0, 0]) == 0.0  # the paper's form: dead
+    pred.grad = None
+    value = L.clamped_l1(pred, target, delta, pass_through=True)
+    value.backward()
+    assert float(pred.grad[0, 0]) > 0  # pulled back towards the surface
+    assert float(pred.grad[0, 2]) == 0.0  # target beyond the band: no penalty either way
+    inside = torch.tensor([[0.005, 0.02, 0.1]])
+    assert torch.isclose(L.clamped_l1(inside, target, delta),
+                         L.clamped_l1(inside, target, delta, pass_through=True))
