@@ -208,8 +208,11 @@ def _random_rotations(n: int, max_angle: float, gen: torch.Generator) -> torch.T
 
 
 def initial_parameters(hand: HandModel, targets: PartTargets, num_inits: int, perturb_rad: float,
-                       seed: int) -> HandParameters:
-    """Batched initialisations (G * num_inits, grasp-major) from the part centroids."""
+                       seed: int, frames: list[tuple[ArrayLike, ArrayLike]] | None = None
+                       ) -> HandParameters:
+    """Batched initialisations (G * num_inits, grasp-major) from the part centroids, or
+    from known wrist frames (``frames``: per grasp rotation (3, 3) and wrist (3,) metres,
+    e.g. a hand-frame field's latent); the other initialisations perturb the first."""
     g = targets.points[0].shape[0]
     pose = hand.hands_mean.detach().reshape(1, 45).float()
     with torch.no_grad():
@@ -219,15 +222,24 @@ def initial_parameters(hand: HandModel, targets: PartTargets, num_inits: int, pe
     rest_cent = torch.stack([rest_v[idx].mean(0) if len(idx) else torch.zeros(3)
                              for idx in targets.vertex_index])
     tgt_cent, present = targets.centroids()
-    weights = present.float() * torch.tensor([3.0, 1, 1, 1, 1, 1])  # the palm is the anchor
-    rot, t = kabsch(rest_cent.expand(g, -1, -1), tgt_cent, weights)
-    # Fewer than three parts: no reliable rotation, keep the identity and match centroids.
-    few = present.sum(1) < 3
-    if bool(few.any()):
-        rot[few] = torch.eye(3)
-        mean_t = (tgt_cent * present[..., None]).sum(1) / present.sum(1, keepdim=True).clamp_min(1)
-        mean_r = (rest_cent[None] * present[..., None]).sum(1) / present.sum(1, keepdim=True).clamp_min(1)
-        t[few] = (mean_t - mean_r)[few]
+    if frames is not None:
+        if len(frames) != g:
+            raise ValueError(f"{len(frames)} frames for {g} grasps")
+        rot = torch.stack([torch.as_tensor(np.asarray(r), dtype=torch.float32) for r, _ in frames])
+        wrist = torch.stack([torch.as_tensor(np.asarray(w), dtype=torch.float32) for _, w in frames])
+        # x = R (x_rest - j0) + wrist, written as R x_rest + t
+        t = wrist - (rot @ root[:, None])[..., 0]
+    else:
+        weights = present.float() * torch.tensor([3.0, 1, 1, 1, 1, 1])  # the palm anchors
+        rot, t = kabsch(rest_cent.expand(g, -1, -1), tgt_cent, weights)
+        # Fewer than three parts: no reliable rotation, keep the identity, match centroids.
+        few = present.sum(1) < 3
+        if bool(few.any()):
+            rot[few] = torch.eye(3)
+            n = present.sum(1, keepdim=True).clamp_min(1)
+            mean_t = (tgt_cent * present[..., None]).sum(1) / n
+            mean_r = (rest_cent[None] * present[..., None]).sum(1) / n
+            t[few] = (mean_t - mean_r)[few]
     gen = torch.Generator().manual_seed(int(seed))
     rot = rot.repeat_interleave(num_inits, 0)
     t = t.repeat_interleave(num_inits, 0)
@@ -251,7 +263,8 @@ def _cosine(steps: int) -> Callable[[int], float]:
 
 
 def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
-             config: FitConfig | None = None, seed: int = 0) -> FitOutput:
+             config: FitConfig | None = None, seed: int = 0,
+             frames: list[tuple[ArrayLike, ArrayLike]] | None = None) -> FitOutput:
     """Fit the hand model to part-labelled surface points, several grasps at once.
 
     Parameters
@@ -264,6 +277,8 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     config : FitConfig, optional
     seed : int
         Seeds the point subsets and the initialisations (same seed, same fit).
+    frames : list of G (rotation (3, 3), wrist (3,) metres), optional
+        Known wrist frames to start from instead of the part-centroid Kabsch pose.
 
     Returns
     -------
@@ -283,7 +298,7 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     targets = PartTargets(sub_points, sub_parts, np.asarray(hand.vertex_parts))
     inits = max(1, int(cfg.num_inits))
     batch_targets = targets.repeat(inits)
-    params = initial_parameters(hand, targets, inits, math.radians(cfg.perturb_deg), seed)
+    params = initial_parameters(hand, targets, inits, math.radians(cfg.perturb_deg), seed, frames)
     axes = torch.as_tensor(hand.joint_axes, dtype=torch.float32) if hand.joint_axes is not None else None
     limits = (torch.as_tensor(hand.joint_limits, dtype=torch.float32)
               if hand.joint_limits is not None else None)

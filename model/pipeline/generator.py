@@ -55,7 +55,8 @@ class GeneratorConfig:
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing
-    fit, refine : stage settings
+    fit, refine : stage settings; ``frame_fit`` replaces ``fit`` for hand-frame fields,
+        whose latent gives the wrist frame to start from
     metrics : compute per-grasp metrics
     """
 
@@ -66,6 +67,8 @@ class GeneratorConfig:
     chunk_size: int = 4096
     lipschitz: float = 1.0
     fit: FitConfig = field(default_factory=FitConfig)
+    frame_fit: FitConfig = field(default_factory=lambda: FitConfig(
+        num_inits=2, rigid_steps=15, full_steps=120, perturb_deg=20.0))
     refine: RefineConfig = field(default_factory=RefineConfig)
     metrics: bool = True
 
@@ -79,6 +82,7 @@ class _Decoded:
     num_queries: int  # meshing queries
     part_queries: int  # part-head queries at the mesh vertices
     mesh_seconds: float
+    frame: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # R, wrist (m)
 
 
 @dataclass
@@ -179,9 +183,15 @@ class Generator:
                                  initial_resolution=cfg.initial_resolution,
                                  lipschitz=cfg.lipschitz)
         parts = vertex_parts(lf, mesh.vertices)
+        frame = None
+        decoder = getattr(self.net, "decoder", None)
+        if getattr(decoder, "frame_head", None) is not None:
+            with torch.no_grad():
+                rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())  # type: ignore[union-attr]
+            frame = (rot[0].double().numpy(), wrist[0].double().numpy() / GF_SCALE)
         return _Decoded(seed, (mesh.vertices / GF_SCALE).astype(np.float32), mesh.faces, parts,
                         mesh.num_queries, lf.num_queries - mesh.num_queries,
-                        float(mesh.timings["total"]))
+                        float(mesh.timings["total"]), frame)
 
     def object_sdf(self, centred_points: NDArray[np.float64], latent: torch.Tensor) -> CloudSDF:
         """The refinement's object SDF: cloud distances signed by the network (see refine)."""
@@ -259,7 +269,10 @@ class Generator:
             t = time.perf_counter()
             # One fit per grasp (its initialisations batched) with the grasp's own seed, so
             # a grasp is reproducible alone, bit for bit, whatever else was drawn with it.
-            fits = [fit_hand(self.hand, [d.vertices_m], [d.parts], self.config.fit, seed=d.seed)
+            # Hand-frame fields know the wrist frame: start there, with fewer restarts.
+            fits = [fit_hand(self.hand, [d.vertices_m], [d.parts],
+                             self.config.fit if d.frame is None else self.config.frame_fit,
+                             seed=d.seed, frames=None if d.frame is None else [d.frame])
                     for d in decoded]
             timings["fit"] = time.perf_counter() - t
             fit_vertices = torch.cat([f.vertices for f in fits])

@@ -52,6 +52,34 @@ def test_fit_round_trip_joint_error_below_3mm() -> None:
     assert float(fit.fit_error_m.max()) < 0.004
 
 
+def test_fit_from_known_wrist_frames_with_the_generators_frame_settings() -> None:
+    """Starting at a (slightly wrong) wrist frame, 2 inits, fewer steps: still <= 0.3 cm."""
+    from model.geometry.transforms import axis_angle_to_matrix
+    from model.pipeline.generator import GeneratorConfig
+
+    hand = load_hand_model()
+    gen = torch.Generator().manual_seed(1)
+    g = 3
+    coeffs = torch.randn(g, 45, generator=gen) * 0.5 / (1 + torch.arange(45) / 4)
+    pose = hand.hands_mean[None] + coeffs @ hand.hands_components
+    orient = torch.randn(g, 3, generator=gen)
+    betas = 0.5 * torch.randn(g, 10, generator=gen)
+    transl = 0.05 * torch.randn(g, 3, generator=gen)
+    with torch.no_grad():
+        truth = hand(orient, pose, betas, transl)
+    points, parts, frames = [], [], []
+    tilt = axis_angle_to_matrix(torch.tensor([0.1, -0.05, 0.08]))  # ~8 degrees off
+    for k in range(g):
+        p, _, faces = sample_surface(truth.vertices[k].numpy(), hand.faces, 1000, seed=k)
+        points.append(p)
+        parts.append(hand.face_parts[faces])
+        rot = tilt @ axis_angle_to_matrix(orient[k])
+        frames.append((rot.numpy(), truth.joints16[k, 0].numpy() + 0.005))
+    fit = fit_hand(hand, points, parts, GeneratorConfig().frame_fit, seed=0, frames=frames)
+    error_cm = (fit.joints - truth.joints).norm(dim=-1).mean(-1) * 100
+    assert float(error_cm.max()) <= 0.3, error_cm
+
+
 def test_refinement_removes_penetration_and_keeps_contact() -> None:
     """A hand pressed 5 mm into a box: refinement leaves < 1 mm depth and stays in contact."""
     hand = load_hand_model()
