@@ -162,15 +162,27 @@ class LatentField:
         self.num_queries = 0
         with torch.no_grad():
             self._fast = _fast_decoder(net, self.latent, self.bf16) if fast else None
+            self._hand_box = _local_hand_box(net, self.latent)
 
     def _decode(self, points: torch.Tensor) -> dict[str, torch.Tensor]:
         self.num_queries += int(points.shape[0])
         with torch.no_grad():
             if self._fast is not None:
-                return {k: v.float() for k, v in self._fast(points.float()).items()}
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-                out = self.net.decode(points[None], self.latent.to(points.device))
-        return {k: v[0].float() for k, v in out.items()}
+                out = {k: v.float() for k, v in self._fast(points.float()).items()}
+            else:
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+                    dec = self.net.decode(points[None], self.latent.to(points.device))
+                out = {k: v[0].float() for k, v in dec.items()}
+            if self._hand_box is not None:
+                # Hand-frame fields: the hand lies inside HAND_BOX_LOCAL_M of its frame by
+                # construction (every training hand does); outside it the field was never
+                # supervised, so it is read as "outside the hand" (+delta).
+                rot, wrist, lo, hi = self._hand_box
+                local = (points.float() - wrist) @ rot
+                outside = ((local < lo) | (local > hi)).any(dim=1)
+                out["hand_sdf"] = torch.where(outside, out["hand_sdf"].clamp_min(HAND_BOX_SDF),
+                                              out["hand_sdf"])
+        return out
 
     def evaluate(self, points_gf: NDArray[np.floating]) -> FieldOutputs:
         """All outputs at ``points_gf`` (Q, 3), GF frame."""
@@ -226,6 +238,22 @@ def meshing_bounds(object_points_gf: NDArray[np.floating],
 HAND_BOX_LOCAL_M = ((-0.045, -0.15, -0.105), (0.20, 0.04, 0.10))
 """Box around the hand in its own wrist frame (metres): the extent of every hand of the
 training data (x -0.021..0.173, y -0.124..0.012, z -0.080..0.077) plus 2.5 cm."""
+
+
+HAND_BOX_SDF = 0.01 * GF_SCALE
+"""Hand SDF (GF units) given to points outside a hand-frame field's hand box (the 1 cm
+loss clamp δ: what the network is trained to answer far from the hand)."""
+
+
+def _local_hand_box(net: torch.nn.Module, latent: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """(R, wrist, lo, hi) of a hand-frame field's hand box in GF units, or None."""
+    decoder = getattr(net, "decoder", None)
+    if decoder is None or getattr(decoder, "frame_head", None) is None:
+        return None
+    rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())
+    lo, hi = (torch.tensor(b, dtype=torch.float32) * GF_SCALE for b in HAND_BOX_LOCAL_M)
+    return rot[0].float(), wrist[0].float(), lo, hi
 
 
 def hand_frame_bounds(net: torch.nn.Module, latent: torch.Tensor,

@@ -109,3 +109,20 @@ def test_hand_frame_bounds_place_the_local_hand_box() -> None:
     assert np.all(lo2 >= -0.1) and np.all(hi2 <= 0.1)
     far = torch.cat([torch.zeros(1, 16), frame_vector(rot, wrist + 5.0), torch.zeros(1, 16)], 1)
     assert hand_frame_bounds(net, far[0], small) == small
+
+
+def test_latent_field_reads_outside_the_hand_box_as_outside() -> None:
+    from model.geometry.frames import GF_SCALE
+    from model.pipeline.field import HAND_BOX_LOCAL_M, HAND_BOX_SDF
+
+    torch.manual_seed(0)
+    net = GraspingFieldVAE.from_config(SMALL).eval()
+    rot, wrist = torch.eye(3)[None], torch.zeros(1, 3)
+    latent = torch.cat([torch.zeros(1, 16), frame_vector(rot, wrist), torch.zeros(1, 16)], 1)[0]
+    hi = np.array(HAND_BOX_LOCAL_M[1]) * GF_SCALE
+    pts = np.array([[0.0, 0.0, 0.0], hi + 0.05, -hi - 0.4], dtype=np.float32)
+    for fast in (True, False):
+        out = LatentField(net, latent, bf16=False, fast=fast).evaluate(pts)
+        raw = net.decode(torch.from_numpy(pts)[None], latent[None])["hand_sdf"][0]
+        assert np.isclose(out.hand_sdf[0], float(raw[0]), atol=1e-6)
+        assert np.all(out.hand_sdf[1:] >= HAND_BOX_SDF - 1e-7)
