@@ -123,6 +123,7 @@ def test_latent_field_reads_outside_the_hand_box_as_outside() -> None:
     pts = np.array([[0.0, 0.0, 0.0], hi + 0.05, -hi - 0.4], dtype=np.float32)
     for fast in (True, False):
         out = LatentField(net, latent, bf16=False, fast=fast).evaluate(pts)
-        raw = net.decode(torch.from_numpy(pts)[None], latent[None])["hand_sdf"][0]
+        with torch.no_grad():
+            raw = net.decode(torch.from_numpy(pts)[None], latent[None])["hand_sdf"][0]
         assert np.isclose(out.hand_sdf[0], float(raw[0]), atol=1e-6)
         assert np.all(out.hand_sdf[1:] >= HAND_BOX_SDF - 1e-7)
