@@ -550,6 +550,7 @@ def extract_mesh(
     two_stage: bool = True,
     keep_largest: bool = True,
     lipschitz: float = 1.0,
+    first_stage_resolution: int | None = None,
 ) -> MeshResult:
     """Extract the ``level`` set of a field as a triangle mesh.
 
@@ -594,6 +595,12 @@ def extract_mesh(
         that overshoot, 0 gives plain MISE (straddling corners only).  A field
         clamped at ±δ keeps the refinement correct but wastes queries in cells
         larger than ``2δ / lipschitz``.
+    first_stage_resolution : int, optional
+        Adaptive two-stage mode: grid points per axis of the first stage only, whose
+        sole use is the box of the negative points (default: ``resolution``, as the
+        paper). A coarser first stage (e.g. 64) finds nearly the same cube — padded by
+        one of its cells — for a fraction of the queries; the second stage keeps
+        ``resolution``.
 
     Returns
     -------
@@ -631,23 +638,30 @@ def extract_mesh(
     first_stride = 1 << num_levels
 
     def sample(
-        box_lo: NDArray[np.float64], box_hi: NDArray[np.float64], stride: int
+        box_lo: NDArray[np.float64], box_hi: NDArray[np.float64], stride: int,
+        res: int = resolution, cells_per_axis: int = n_cells,
     ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_] | None]:
-        spacing = (box_hi - box_lo) / (resolution - 1)
+        spacing = (box_hi - box_lo) / (res - 1)
         if mode == "dense":
-            return _dense_grid(evaluate, box_lo, spacing, resolution), spacing, None
+            return _dense_grid(evaluate, box_lo, spacing, res), spacing, None
         values, cells = _adaptive_grid(
-            evaluate, box_lo, spacing, n_cells, stride, level, lipschitz
+            evaluate, box_lo, spacing, cells_per_axis, stride, level, lipschitz
         )
         return values, spacing, cells
 
-    values, spacing, cells = sample(lo, hi, first_stride)
+    res1, n_cells1, stride1 = resolution, n_cells, first_stride
+    if (mode == "adaptive" and two_stage and first_stage_resolution is not None
+            and first_stage_resolution < resolution):
+        res1 = max(int(first_stage_resolution), initial_resolution + 1)
+        levels1 = max(0, math.ceil(math.log2((res1 - 1) / initial_resolution)))
+        n_cells1, stride1 = initial_resolution << levels1, 1 << levels1
+    values, spacing, cells = sample(lo, hi, stride1, res1, n_cells1)
     origin = lo
     timings["stage1"] = time.perf_counter() - start
 
     if two_stage:
-        # Only the paper's resolution³ points count; the adaptive grid may run past hi.
-        paper_grid = values[:resolution, :resolution, :resolution]
+        # Only the first stage's res1³ points count; the adaptive grid may run past hi.
+        paper_grid = values[:res1, :res1, :res1]
         box = _negative_box(paper_grid, lo, spacing, level)
         if box is None:
             values = paper_grid
@@ -658,7 +672,7 @@ def extract_mesh(
             # The cube is smaller than the scene box, so its start grid may take
             # fewer cells and still be no coarser than the first stage's (32³ over
             # the scene), which is what keeps thin parts; at least 8 cells a side.
-            coarse_spacing = first_stride * float(spacing.max())
+            coarse_spacing = stride1 * float(spacing.max())
             cube_spacing = float(np.max(box[1] - box[0])) / (resolution - 1)
             stride = first_stride
             while stride * 2 * cube_spacing <= coarse_spacing and n_cells // (stride * 2) >= 8:

@@ -283,11 +283,12 @@ def hand_frame_bounds(net: torch.nn.Module, latent: torch.Tensor,
 
 def extract_hand_mesh(field: LatentField, bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
                       mode: Literal["adaptive", "dense"] = "adaptive", resolution: int = 128,
-                      initial_resolution: int = 32, lipschitz: float = 1.0) -> MeshResult:
+                      initial_resolution: int = 32, lipschitz: float = 1.0,
+                      first_stage_resolution: int | None = None) -> MeshResult:
     """The hand surface of one latent (GF frame); see :func:`extract_mesh`."""
     return extract_mesh(field.sdf("hand_sdf"), bounds, mode=mode, resolution=resolution,
                         initial_resolution=initial_resolution, chunk_size=field.chunk_size,
-                        lipschitz=lipschitz)
+                        lipschitz=lipschitz, first_stage_resolution=first_stage_resolution)
 
 
 def vertex_parts(field: LatentField, vertices_gf: NDArray[np.floating]) -> NDArray[np.int64]:

@@ -51,6 +51,8 @@ class GeneratorConfig:
     ----------
     resolution : grid points per axis of each meshing stage (paper: 128)
     initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
+    first_stage_resolution : grid points per axis of the adaptive first stage, which only
+        finds the hand's cube (None: ``resolution``, as the paper); see ``extract_mesh``
     mode : "adaptive" (ours) or "dense" (the paper's two 128³ grids)
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
@@ -62,6 +64,7 @@ class GeneratorConfig:
 
     resolution: int = 128
     initial_resolution: int = 32
+    first_stage_resolution: int | None = 64
     mode: str = "adaptive"
     bf16: bool = True
     chunk_size: int = 4096
@@ -181,7 +184,8 @@ class Generator:
         mesh = extract_hand_mesh(lf, bounds, mode=mode or cfg.mode,  # type: ignore[arg-type]
                                  resolution=cfg.resolution,
                                  initial_resolution=cfg.initial_resolution,
-                                 lipschitz=cfg.lipschitz)
+                                 lipschitz=cfg.lipschitz,
+                                 first_stage_resolution=cfg.first_stage_resolution)
         parts = vertex_parts(lf, mesh.vertices)
         frame = None
         decoder = getattr(self.net, "decoder", None)

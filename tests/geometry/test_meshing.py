@@ -162,3 +162,16 @@ def test_largest_component_and_watertight_helpers():
     assert mesh_is_watertight(vertices, faces)
     assert not mesh_is_watertight(a.vertices, a.faces[1:])
     assert not mesh_is_watertight(a.vertices, np.concatenate([a.faces[:1, ::-1], a.faces[1:]]))
+
+
+@pytest.mark.parametrize("shape", [sphere, hand], ids=lambda f: f.__name__)
+def test_coarse_first_stage_finds_the_same_cube_for_fewer_queries(shape):
+    """first_stage_resolution=64: the mesh stays within 0.01 cm² of the dense two-stage
+    mesh and costs fewer queries than the 128 first stage (here ~10 %: these shapes fill
+    much of the scene, so the second stage dominates; a hand in its frame box saves more)."""
+    dense = extract_mesh(shape, mode="dense", resolution=128)
+    full = extract_mesh(shape, resolution=128)
+    coarse = extract_mesh(shape, resolution=128, first_stage_resolution=64)
+    assert coarse.num_queries < full.num_queries, (coarse.num_queries, full.num_queries)
+    assert chamfer_cm2(dense.vertices, coarse.vertices) <= 0.01
+    assert coarse.timings["stage2"] > 0
