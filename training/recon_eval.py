@@ -19,8 +19,9 @@ Two tables: **aligned** (the paper's protocol: a scale and a translation of the 
 fitted to the ground-truth hand by minimising their Chamfer distance, the same transform
 applied to the predicted object and joints) and **unaligned** (raw, hand-root-relative).
 Ground truth is in the same frame as the prediction: camera axes, the true wrist at the
-origin, metres. A grasp whose field has no hand surface counts as a failure (reported; not
-in the means).
+origin, metres. A grasp whose field has no hand surface counts as a failure ("no hand",
+not in the means); one with a hand but no object surface ("no object") is in the hand
+columns only.
 """
 
 from __future__ import annotations
@@ -83,7 +84,8 @@ class _Row:
     contact: list[bool] = field(default_factory=list)
     object_cd: list[float] = field(default_factory=list)
     object_cd_aligned: list[float] = field(default_factory=list)
-    failed: int = 0
+    failed: int = 0  # no hand surface
+    no_object: int = 0  # a hand but no object surface (no object CD, contact, intersection)
     seconds: list[float] = field(default_factory=list)
 
     def summary(self, aligned: bool) -> dict[str, float | int | None]:
@@ -100,7 +102,7 @@ class _Row:
             "intersection depth cm": stat(self.depth, np.mean),
             "contact ratio %": None if not self.contact else 100.0 * float(np.mean(self.contact)),
             "object CD mean cm2": stat(obj, np.mean), "object CD median cm2": stat(obj, np.median),
-            "count": len(hand), "failed": self.failed,
+            "count": len(hand), "failed": self.failed, "no object": self.no_object,
             "seconds per image": stat(self.seconds, np.mean),
         }
 
@@ -171,21 +173,25 @@ def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
             gf = rows.setdefault(label, _Row())
             mano = rows.setdefault(f"{label}-MANO", _Row())
             gf.seconds.append(seconds)
-            if len(res.hand_faces) == 0 or res.metrics is None:
+            if len(res.hand_faces) == 0:
                 gf.failed += 1
                 mano.failed += 1
                 continue
             pred_hand = _samples(res.hand_vertices, res.hand_faces, chamfer_points, seed + i)
-            pred_obj = _samples(res.object_vertices, res.object_faces, chamfer_points, seed + i)
             align = align_scale_translation(pred_hand, gt_hand, correspondences=False)
             gf.hand_cd.append(chamfer_distance_cm2(pred_hand, gt_hand))
             gf.hand_cd_aligned.append(chamfer_distance_cm2(align.aligned, gt_hand))
-            gf.object_cd.append(chamfer_distance_cm2(pred_obj, gt_obj))
-            gf.object_cd_aligned.append(chamfer_distance_cm2(align.apply(pred_obj), gt_obj))
-            gf.volume.append(res.metrics.intersection_volume_cm3)
-            gf.depth.append(res.metrics.penetration_depth_cm)
-            gf.contact.append(res.metrics.in_contact)
-            if res.hand is None or res.fitted_metrics is None:
+            if len(res.object_faces):
+                pred_obj = _samples(res.object_vertices, res.object_faces, chamfer_points, seed + i)
+                gf.object_cd.append(chamfer_distance_cm2(pred_obj, gt_obj))
+                gf.object_cd_aligned.append(chamfer_distance_cm2(align.apply(pred_obj), gt_obj))
+            else:
+                gf.no_object += 1
+            if res.metrics is not None:
+                gf.volume.append(res.metrics.intersection_volume_cm3)
+                gf.depth.append(res.metrics.penetration_depth_cm)
+                gf.contact.append(res.metrics.in_contact)
+            if res.hand is None:
                 mano.failed += 1
                 continue
             fit_pts = _samples(res.hand.vertices, res.hand.faces, chamfer_points, seed + i)
@@ -195,9 +201,12 @@ def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
             mano.joints.append(mean_joint_error_cm(res.hand.joints, gt["joints"]))
             mano.joints_aligned.append(mean_joint_error_cm(fit_align.apply(res.hand.joints),
                                                            gt["joints"]))
-            mano.volume.append(res.fitted_metrics.intersection_volume_cm3)
-            mano.depth.append(res.fitted_metrics.penetration_depth_cm)
-            mano.contact.append(res.fitted_metrics.in_contact)
+            if res.fitted_metrics is not None:
+                mano.volume.append(res.fitted_metrics.intersection_volume_cm3)
+                mano.depth.append(res.fitted_metrics.penetration_depth_cm)
+                mano.contact.append(res.fitted_metrics.in_contact)
+            else:
+                mano.no_object += 1
             mano.seconds.append(seconds)
         if progress is not None:
             progress(f"{i + 1}/{len(ds)} grasps")
@@ -223,11 +232,11 @@ def markdown_tables(report: dict[str, Any]) -> str:
     for key, title in (("aligned", "scale + translation aligned (paper protocol)"),
                        ("unaligned", "unaligned (hand-root-relative, camera axes)")):
         out += [f"**{report['split']} split, {report['grasps']} grasps, {title}**", "",
-                "| model | " + " | ".join(cols) + " | n | failed |",
-                "|---|" + "---|" * (len(cols) + 2)]
+                "| model | " + " | ".join(cols) + " | n | no hand | no object |",
+                "|---|" + "---|" * (len(cols) + 3)]
         for label, row in report[key].items():
             out.append(f"| {label} | " + " | ".join(_cell(row.get(c)) for c in cols)
-                       + f" | {row['count']} | {row['failed']} |")
+                       + f" | {row['count']} | {row['failed']} | {row['no object']} |")
         out.append("")
     out += ["Paper (ObMan, aligned):", "", "| model | " + " | ".join(cols) + " |",
             "|---|" + "---|" * len(cols)]
