@@ -54,6 +54,8 @@ class GeneratorConfig:
     first_stage_resolution : grid points per axis of the adaptive first stage, which only
         finds the hand's cube (None: ``resolution``, as the paper); see ``extract_mesh``
     mode : "adaptive" (ours) or "dense" (the paper's two 128³ grids)
+    frame_tries, palm_reach_m : hand-frame fields: prior draws per grasp until the palm
+        centre is within ``palm_reach_m`` (metres) of the object cloud (see draw_latent)
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing
@@ -66,6 +68,8 @@ class GeneratorConfig:
     initial_resolution: int = 32
     first_stage_resolution: int | None = 64
     mode: str = "adaptive"
+    frame_tries: int = 4
+    palm_reach_m: float = 0.05
     bf16: bool = True
     chunk_size: int = 4096
     lipschitz: float = 1.0
@@ -176,6 +180,46 @@ class Generator:
         enc = torch.as_tensor(centred[idx] * GF_SCALE, dtype=torch.float32)[None]
         return centre, centred, enc
 
+    def _palm_local_gf(self) -> torch.Tensor:
+        """Palm centre of the mean-pose hand in its wrist frame, GF units (cached)."""
+        if not hasattr(self, "_palm_local"):
+            with torch.no_grad():
+                rest = self.hand(hand_pose=self.hand.hands_mean.detach().reshape(1, 45).float())
+            palm = torch.as_tensor(np.asarray(self.hand.vertex_parts) == 0)
+            centre = rest.vertices[0][palm].mean(0) - rest.joints16[0, 0]
+            self._palm_local = (centre * GF_SCALE).float()
+        return self._palm_local
+
+    def draw_latent(self, object_code: torch.Tensor, centred_points: NDArray[np.float64],
+                    seed: int) -> torch.Tensor:
+        """One decoder latent for grasp seed ``seed``, (1, latent_dim).
+
+        Hand-frame fields: up to ``config.frame_tries`` prior draws (seeds ``seed``,
+        ``seed + 1_000_003``, ...); the first whose palm centre lies within
+        ``config.palm_reach_m`` of the object cloud is kept, else the closest — a bounded,
+        deterministic rejection of frames the prior put away from the object. Other fields
+        (and ``frame_tries = 1``): the prior draw of ``seed``.
+        """
+        decoder = getattr(self.net, "decoder", None)
+        tries = max(1, int(self.config.frame_tries))
+        if getattr(decoder, "frame_head", None) is None or tries == 1:
+            return self.net.sample_latent(object_code, 1, seed)
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(centred_points)
+        best, best_d = None, np.inf
+        for t in range(tries):
+            latent = self.net.sample_latent(object_code, 1, seed + 1_000_003 * t)
+            rot, wrist = decoder.hand_frame(latent)  # type: ignore[union-attr]
+            palm = (rot[0] @ self._palm_local_gf() + wrist[0]).double().numpy() / GF_SCALE
+            d = float(tree.query(palm)[0])
+            if d < best_d:
+                best, best_d = latent, d
+            if d <= self.config.palm_reach_m:
+                break
+        assert best is not None
+        return best
+
     def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
                      mode: str | None = None) -> _Decoded:
         """Mesh one latent's hand surface (object-centric metres) with part labels."""
@@ -246,7 +290,7 @@ class Generator:
         centre, centred, enc = self.prepare_object(object_points, seed)
         with torch.no_grad():
             code = self.net.encode_object(enc)
-            latents = torch.cat([self.net.sample_latent(code, 1, seed + k)
+            latents = torch.cat([self.draw_latent(code, centred, seed + k)
                                  for k in range(num_grasps)])
         timings["encode"] = time.perf_counter() - t0
 

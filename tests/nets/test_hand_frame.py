@@ -127,3 +127,30 @@ def test_latent_field_reads_outside_the_hand_box_as_outside() -> None:
             raw = net.decode(torch.from_numpy(pts)[None], latent[None])["hand_sdf"][0]
         assert np.isclose(out.hand_sdf[0], float(raw[0]), atol=1e-6)
         assert np.all(out.hand_sdf[1:] >= HAND_BOX_SDF - 1e-7)
+
+
+def test_generator_rejects_frames_away_from_the_object() -> None:
+    """draw_latent keeps the first prior draw whose palm is near the cloud, deterministically."""
+    from model.geometry.frames import GF_SCALE
+    from model.pipeline.generator import Generator, GeneratorConfig
+
+    torch.manual_seed(0)
+    net = GraspingFieldVAE.from_config(SMALL).eval()
+    cloud = np.random.default_rng(0).normal(size=(500, 3)) * 0.03
+    gen = Generator(net, {}, config=GeneratorConfig(frame_tries=6, palm_reach_m=0.5))
+    code = net.encode_object(torch.as_tensor(cloud * GF_SCALE, dtype=torch.float32)[None])
+    with torch.no_grad():
+        first = gen.draw_latent(code, cloud, seed=3)
+        assert torch.equal(first, net.sample_latent(code, 1, 3))  # reach 0.5 m: first draw
+        gen.config.palm_reach_m = 0.0  # nothing qualifies: the closest of the 6 draws
+        picked = gen.draw_latent(code, cloud, seed=3)
+        assert torch.equal(picked, gen.draw_latent(code, cloud, seed=3))
+        draws = [net.sample_latent(code, 1, 3 + 1_000_003 * t) for t in range(6)]
+        palm = gen._palm_local_gf()
+
+        def dist(lat: torch.Tensor) -> float:
+            r, w = net.decoder.hand_frame(lat)
+            p = (r[0] @ palm + w[0]).numpy() / GF_SCALE
+            return float(np.min(np.linalg.norm(cloud - p, axis=1)))
+
+        assert dist(picked) == min(dist(d) for d in draws)
