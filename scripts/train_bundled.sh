@@ -20,7 +20,8 @@ graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" 
 cp "$RUNS/gf-grasp-v1/best.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
-# 4. single-image reconstruction gf-recon-v1 (GF, one decoder; issue 7), ~30 min on 2 cores
-graspfield train --config gf-recon-cpu --data "$DATA" --out "$RUNS/gf-recon-v1" --bf16 --threads 2 \
+# 4. single-image reconstruction gf-recon-v1 (GF+L: one decoder, interpenetration + contact
+#    losses from half-way; issue 7), ~25 min on 2 cores
+graspfield train --config gf-recon-cpu-l --data "$DATA" --out "$RUNS/gf-recon-v1" --bf16 --threads 2 \
   --steps 3000
-cp "$RUNS/gf-recon-v1/best.safetensors" model/checkpoints/gf-recon-v1.safetensors
+cp "$RUNS/gf-recon-v1/last.safetensors" model/checkpoints/gf-recon-v1.safetensors  # not best: val_loss is masked before the switch, unmasked after

@@ -1,7 +1,7 @@
 # Single-image reconstruction GF (one decoder), sized for about 30 min on 2 CPU cores with
 # --bf16: ResNet-18 at half width (base 32 channels, ~2.8 M parameters) on 128-px crops,
 # decoder as gf-grasp-cpu (width 256, Fourier features, no dropout), 1024 query points
-# per grasp. The bundled gf-recon-v1 comes from this preset (scripts/train_bundled.sh).
+# per grasp. gf-recon-cpu-l (this + L) made the bundled gf-recon-v1 (scripts/train_bundled.sh).
 inherit_from: default.yaml
 model:
   type: gf_image

@@ -62,7 +62,8 @@ class ReconstructorConfig:
 
     Attributes
     ----------
-    resolution : grid points per axis of each meshing stage (paper: 128)
+    resolution : grid points per axis of each meshing stage (paper: 128; 64 by default for
+        latency: the second stage re-grids the hand's own box, ~3 mm spacing)
     initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
     mode : "adaptive" or "dense" (the paper's two 128³ grids)
     bf16 : bfloat16 autocast of the decoder's hidden layers
@@ -73,7 +74,7 @@ class ReconstructorConfig:
     metrics : compute contact / penetration metrics
     """
 
-    resolution: int = 128
+    resolution: int = 64
     initial_resolution: int = 32
     mode: str = "adaptive"
     bf16: bool = True
