@@ -80,8 +80,11 @@ def posterior_means(net: Any, data: Path, passes: int = 2, seed: int = 0,
 
 
 def fit_expost_prior(net: Any, data: Path, passes: int = 2, seed: int = 0,
-                     max_grasps: int | None = None) -> dict[str, float]:
+                     max_grasps: int | None = None, temperature: float = 1.0) -> dict[str, float]:
     """Fit and install the sampling priors of a hand-frame field (in place).
+
+    ``temperature`` scales the fitted standard deviations (< 1 draws closer to the
+    typical training grasp: fewer odd placements, less diversity).
 
     Returns
     -------
@@ -93,11 +96,11 @@ def fit_expost_prior(net: Any, data: Path, passes: int = 2, seed: int = 0,
                          "(model.decoder.hand_frame: true)")
     net.eval()
     z, u = posterior_means(net, data, passes, seed, max_grasps)
-    zm, zl = gaussian_fit(z)
-    um, ul = gaussian_fit(u)
+    zm, zl = gaussian_fit(z, scale=temperature)
+    um, ul = gaussian_fit(u, scale=temperature)
     net.prior_mean.copy_(zm)
     net.prior_scale_tril.copy_(zl)
     net.frame_prior.prior_mean.copy_(um)
     net.frame_prior.prior_scale_tril.copy_(ul)
-    return {"samples": float(len(z)),
+    return {"samples": float(len(z)), "temperature": float(temperature),
             "z_std_mean": float(z.std(0).mean()), "u_std_mean": float(u.std(0).mean())}

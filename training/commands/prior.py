@@ -15,6 +15,8 @@ def fit_prior(
     out: Annotated[Path, typer.Option(help="Checkpoint to write (may equal --checkpoint).")],
     passes: Annotated[int, typer.Option(min=1, max=32, help="Rotated passes over the data.")] = 2,
     seed: Annotated[int, typer.Option()] = 0,
+    temperature: Annotated[float, typer.Option(min=0.05, max=2.0,
+                                               help="Scale of the fitted std devs.")] = 1.0,
     threads: Annotated[int, typer.Option(min=1, max=64)] = 2,
 ) -> None:
     """Fit Gaussians to the training posteriors and sample from them (training/expost.py)."""
@@ -26,7 +28,8 @@ def fit_prior(
     torch.set_num_threads(threads)
     loaded = load_checkpoint(checkpoint)
     try:
-        stats = fit_expost_prior(loaded.model, data, passes=passes, seed=seed)
+        stats = fit_expost_prior(loaded.model, data, passes=passes, seed=seed,
+                                 temperature=temperature)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     meta = dict(loaded.metadata)
