@@ -139,3 +139,27 @@ def test_hand_frame_field_trains_and_resumes_bit_exact(fake_dataset: Path, tiny_
                           for r in logged)
     assert any("val_frame_m" in r for r in records) or any(r.get("event") == "val"
                                                            for r in records)
+
+
+def test_expost_prior_is_fitted_to_the_training_posteriors(fake_dataset: Path) -> None:
+    from model.nets.gf_vae import GraspingFieldVAE
+    from training.expost import fit_expost_prior
+
+    torch.manual_seed(0)
+    net = GraspingFieldVAE.from_config({
+        "object_dim": 16, "hand_latent_dim": 8,
+        "encoder": {"hidden_dim": 16, "num_blocks": 2, "log_std_offset": -3.0},
+        "decoder": {"width": 32, "num_layers": 4, "skip_layer": 2, "skip_width": 80,
+                    "hand_frame": True},
+        "frame_prior": {"latent_dim": 4, "hidden": 16}})
+    code = torch.randn(1, 16)
+    before = net.sample_latent(code, 2, seed=1)
+    stats = fit_expost_prior(net, fake_dataset, passes=2, temperature=0.5)
+    assert stats["samples"] == 8 and stats["temperature"] == 0.5  # 4 train grasps x 2
+    assert not torch.equal(net.prior_scale_tril, torch.eye(8))
+    after = net.sample_latent(code, 2, seed=1)
+    assert not torch.equal(before, after)
+    assert torch.equal(after, net.sample_latent(code, 2, seed=1))
+    # the draws follow the fitted mean and (scaled) spread
+    many = net.sample_latent(code, 4000, seed=2)[:, :8]
+    assert torch.allclose(many.mean(0), net.prior_mean, atol=0.05 * float(stats["z_std_mean"]) + 1e-3)
