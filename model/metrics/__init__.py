@@ -22,6 +22,7 @@ from model.metrics.reconstruction import (
     mean_joint_error_cm,
 )
 from model.metrics.simulation import (
+    ObjectSimulation,
     SimulationResult,
     VhacdParams,
     convex_decomposition,
@@ -33,6 +34,7 @@ __all__ = [
     "Alignment",
     "ContactReport",
     "DiversityResult",
+    "ObjectSimulation",
     "SimulationResult",
     "VhacdParams",
     "align_scale_translation",

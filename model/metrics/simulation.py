@@ -5,8 +5,8 @@ how far the object's centre of mass moves in a short, fixed time window
 (Hasson et al., CVPR 2019; reported by Grasping Field as "simulation
 displacement", cm). Protocol, as in obman_train's ``simulate.py``:
 
-- pybullet in DIRECT mode, one private physics client per call, always
-  disconnected (also on error);
+- pybullet in DIRECT mode, a private physics client per call (or per
+  object with :class:`ObjectSimulation`), always disconnected (also on error);
 - hand: static (mass 0) concave triangle mesh
   (``GEOM_FORCE_CONCAVE_TRIMESH``), lateral friction 3, restitution 0;
 - object: dynamic, mass 1 kg, collision shape from a V-HACD convex
@@ -34,6 +34,7 @@ call, so output from other threads during that second is lost too.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import os
 import sys
@@ -47,6 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 __all__ = [
+    "ObjectSimulation",
     "SimulationResult",
     "VhacdParams",
     "convex_decomposition",
@@ -284,6 +286,179 @@ def convex_decomposition(
     return [(pv + centre, pf) for pv, pf in _read_obj_parts(path)]
 
 
+class ObjectSimulation:
+    """A pybullet world holding one object, for the stability test of many hands.
+
+    Connecting a client, loading the decomposition and building its collision
+    shape is about half the cost of one simulation, and the dataset tests
+    dozens of candidate grasps per object; this keeps them for the object's
+    lifetime. Each :meth:`displacement` adds the hand as a static body,
+    resets the object to rest at its start pose, steps, and removes the hand
+    again, so a result does not depend on the hands simulated before it
+    (tested bit for bit against a fresh world).
+
+    Parameters
+    ----------
+    object_vertices : (n, 3) float, metres
+    object_faces : (m, 3) int
+        Closed object surface (decomposed with V-HACD, cached).
+    gravity, time_step_s, solver_iterations, object_mass_kg, object_friction, object_restitution
+        See :func:`simulation_displacement_cm`.
+    cache_dir : path, optional
+        V-HACD cache directory; see :func:`default_cache_dir`.
+    vhacd_params : VhacdParams, optional
+
+    Examples
+    --------
+    >>> with ObjectSimulation(object_vertices, object_faces) as world:
+    ...     held = [world.displacement(v, hand_faces).displacement_cm for v in candidates]
+    """
+
+    def __init__(
+        self,
+        object_vertices: ArrayLike,
+        object_faces: ArrayLike,
+        gravity: Sequence[float] = GRAVITY_M_S2,
+        time_step_s: float = 1.0 / 240.0,
+        solver_iterations: int = 150,
+        object_mass_kg: float = 1.0,
+        object_friction: float = 3.0,
+        object_restitution: float = 0.5,
+        cache_dir: str | os.PathLike[str] | None = None,
+        vhacd_params: VhacdParams | None = None,
+    ) -> None:
+        import pybullet
+
+        self._pb = pybullet
+        t0 = time.perf_counter()
+        obj_path, centre, cached = convex_decomposition_path(
+            object_vertices, object_faces, cache_dir, vhacd_params
+        )
+        self.decomposition_time_s = time.perf_counter() - t0
+        self.decomposition_cached = cached
+        self.n_convex_parts = len(_read_obj_parts(obj_path))
+        self.centre_m = np.asarray(centre, dtype=np.float64)
+        self.client = pybullet.connect(pybullet.DIRECT)
+        if self.client < 0:
+            raise RuntimeError("could not start a pybullet DIRECT client")
+        try:
+            pybullet.resetSimulation(physicsClientId=self.client)
+            pybullet.setPhysicsEngineParameter(
+                enableFileCaching=0,
+                numSolverIterations=int(solver_iterations),
+                fixedTimeStep=float(time_step_s),
+                physicsClientId=self.client,
+            )
+            pybullet.setGravity(*[float(g) for g in gravity], physicsClientId=self.client)
+            obj_shape = pybullet.createCollisionShape(
+                pybullet.GEOM_MESH, fileName=str(obj_path), physicsClientId=self.client
+            )
+            if obj_shape < 0:
+                raise RuntimeError(f"pybullet could not load the decomposition {obj_path}")
+            self.object_body = pybullet.createMultiBody(
+                baseMass=float(object_mass_kg),
+                baseCollisionShapeIndex=obj_shape,
+                basePosition=self.centre_m.tolist(),
+                physicsClientId=self.client,
+            )
+            pybullet.changeDynamics(
+                self.object_body,
+                -1,
+                lateralFriction=float(object_friction),
+                restitution=float(object_restitution),
+                physicsClientId=self.client,
+            )
+        except BaseException:
+            self.close()
+            raise
+
+    def displacement(
+        self,
+        hand_vertices: ArrayLike,
+        hand_faces: ArrayLike,
+        steps: int = 35,
+        hand_friction: float = 3.0,
+        hand_restitution: float = 0.0,
+    ) -> SimulationResult:
+        """Simulate the object against one static hand; see :func:`simulation_displacement_cm`.
+
+        Parameters
+        ----------
+        hand_vertices : (V, 3) float, metres
+        hand_faces : (F, 3) int
+        steps : int
+            Number of simulation steps (35 in obman).
+        hand_friction, hand_restitution : float
+
+        Returns
+        -------
+        SimulationResult
+        """
+        pb, client = self._pb, self.client
+        if client < 0:
+            raise RuntimeError("this ObjectSimulation is closed")
+        hand_v, hand_f = _as_mesh(hand_vertices, hand_faces)
+        t0 = time.perf_counter()
+        pb.resetBasePositionAndOrientation(
+            self.object_body, self.centre_m.tolist(), [0.0, 0.0, 0.0, 1.0], physicsClientId=client
+        )
+        pb.resetBaseVelocity(self.object_body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
+                             physicsClientId=client)
+        hand_shape = pb.createCollisionShape(
+            pb.GEOM_MESH,
+            vertices=hand_v.tolist(),
+            indices=hand_f.ravel().tolist(),
+            flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
+            physicsClientId=client,
+        )
+        hand_body = pb.createMultiBody(
+            baseMass=0, baseCollisionShapeIndex=hand_shape, physicsClientId=client
+        )
+        try:
+            pb.changeDynamics(
+                hand_body,
+                -1,
+                lateralFriction=float(hand_friction),
+                restitution=float(hand_restitution),
+                physicsClientId=client,
+            )
+            trajectory = np.empty((int(steps) + 1, 3))
+            trajectory[0] = pb.getBasePositionAndOrientation(self.object_body,
+                                                             physicsClientId=client)[0]
+            for i in range(int(steps)):
+                pb.stepSimulation(physicsClientId=client)
+                trajectory[i + 1] = pb.getBasePositionAndOrientation(
+                    self.object_body, physicsClientId=client
+                )[0]
+        finally:
+            # The hand's shape cannot be removed while pybullet still holds it; it is
+            # freed with the client (a few dozen hands per object).
+            pb.removeBody(hand_body, physicsClientId=client)
+        start, end = trajectory[0], trajectory[-1]
+        return SimulationResult(
+            displacement_cm=float(np.linalg.norm(end - start) * 100.0),
+            start_position_m=start,
+            end_position_m=end,
+            n_convex_parts=self.n_convex_parts,
+            simulation_time_s=time.perf_counter() - t0,
+            decomposition_time_s=self.decomposition_time_s,
+            decomposition_cached=self.decomposition_cached,
+            trajectory_m=trajectory,
+        )
+
+    def close(self) -> None:
+        """Disconnect the physics client (idempotent)."""
+        if self.client >= 0:
+            self._pb.disconnect(physicsClientId=self.client)
+            self.client = -1
+
+    def __enter__(self) -> ObjectSimulation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def simulation_displacement_cm(
     hand_vertices: ArrayLike,
     hand_faces: ArrayLike,
@@ -302,6 +477,9 @@ def simulation_displacement_cm(
     vhacd_params: VhacdParams | None = None,
 ) -> SimulationResult:
     """Displacement of the object under gravity while the hand is held fixed.
+
+    One fresh physics client per call; to test many hands against one object,
+    keep an :class:`ObjectSimulation` (same result, half the time).
 
     Parameters
     ----------
@@ -331,87 +509,14 @@ def simulation_displacement_cm(
     -------
     SimulationResult
         ``displacement_cm`` plus positions, timings and the trajectory
-        ``(steps + 1, 3)`` of the centre of mass in metres.
+        ``(steps + 1, 3)`` of the centre of mass in metres; ``simulation_time_s``
+        includes setting up the client.
     """
-    import pybullet
-
-    hand_v, hand_f = _as_mesh(hand_vertices, hand_faces)
     t0 = time.perf_counter()
-    obj_path, centre, cached = convex_decomposition_path(
-        object_vertices, object_faces, cache_dir, vhacd_params
-    )
-    t1 = time.perf_counter()
-    n_parts = len(_read_obj_parts(obj_path))
-
-    client = pybullet.connect(pybullet.DIRECT)
-    if client < 0:
-        raise RuntimeError("could not start a pybullet DIRECT client")
-    try:
-        pybullet.resetSimulation(physicsClientId=client)
-        pybullet.setPhysicsEngineParameter(
-            enableFileCaching=0,
-            numSolverIterations=int(solver_iterations),
-            fixedTimeStep=float(time_step_s),
-            physicsClientId=client,
-        )
-        pybullet.setGravity(*[float(g) for g in gravity], physicsClientId=client)
-
-        hand_shape = pybullet.createCollisionShape(
-            pybullet.GEOM_MESH,
-            vertices=hand_v.tolist(),
-            indices=hand_f.ravel().tolist(),
-            flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH,
-            physicsClientId=client,
-        )
-        hand_body = pybullet.createMultiBody(
-            baseMass=0, baseCollisionShapeIndex=hand_shape, physicsClientId=client
-        )
-        pybullet.changeDynamics(
-            hand_body,
-            -1,
-            lateralFriction=float(hand_friction),
-            restitution=float(hand_restitution),
-            physicsClientId=client,
-        )
-
-        obj_shape = pybullet.createCollisionShape(
-            pybullet.GEOM_MESH, fileName=str(obj_path), physicsClientId=client
-        )
-        if obj_shape < 0:
-            raise RuntimeError(f"pybullet could not load the decomposition {obj_path}")
-        obj_body = pybullet.createMultiBody(
-            baseMass=float(object_mass_kg),
-            baseCollisionShapeIndex=obj_shape,
-            basePosition=centre.tolist(),
-            physicsClientId=client,
-        )
-        pybullet.changeDynamics(
-            obj_body,
-            -1,
-            lateralFriction=float(object_friction),
-            restitution=float(object_restitution),
-            physicsClientId=client,
-        )
-
-        trajectory = np.empty((int(steps) + 1, 3))
-        trajectory[0] = pybullet.getBasePositionAndOrientation(obj_body, physicsClientId=client)[0]
-        for i in range(int(steps)):
-            pybullet.stepSimulation(physicsClientId=client)
-            trajectory[i + 1] = pybullet.getBasePositionAndOrientation(
-                obj_body, physicsClientId=client
-            )[0]
-    finally:
-        pybullet.disconnect(physicsClientId=client)
-    t2 = time.perf_counter()
-
-    start, end = trajectory[0], trajectory[-1]
-    return SimulationResult(
-        displacement_cm=float(np.linalg.norm(end - start) * 100.0),
-        start_position_m=start,
-        end_position_m=end,
-        n_convex_parts=n_parts,
-        simulation_time_s=t2 - t1,
-        decomposition_time_s=t1 - t0,
-        decomposition_cached=cached,
-        trajectory_m=trajectory,
-    )
+    with ObjectSimulation(object_vertices, object_faces, gravity, time_step_s, solver_iterations,
+                          object_mass_kg, object_friction, object_restitution, cache_dir,
+                          vhacd_params) as world:
+        setup_s = time.perf_counter() - t0 - world.decomposition_time_s
+        result = world.displacement(hand_vertices, hand_faces, steps, hand_friction,
+                                    hand_restitution)
+    return dataclasses.replace(result, simulation_time_s=result.simulation_time_s + setup_s)

@@ -9,6 +9,7 @@ import trimesh
 from scipy.spatial import Delaunay
 
 from model.metrics.simulation import (
+    ObjectSimulation,
     VhacdParams,
     convex_decomposition,
     convex_decomposition_path,
@@ -56,6 +57,22 @@ def test_pinched_box_is_held(cache_dir):
     # A single slab cannot hold it: the box slides/falls most of the free-fall distance.
     one_slab = simulation_displacement_cm(hand_v[:8], hand_f[:12], *OBJECT, cache_dir=cache_dir)
     assert one_slab.displacement_cm > 3.0
+
+
+def test_reused_world_gives_the_fresh_result_bit_for_bit(cache_dir):
+    # Held, sliding and free-falling hands in an order where each follows a different one.
+    hands = [_pinching_slabs(0.0005), _box((0.01, 0.01, 0.01), (1.0, 1.0, 1.0)),
+             (_pinching_slabs(0.0005)[0][:8], _pinching_slabs(0.0005)[1][:12]),
+             _pinching_slabs(0.001), _pinching_slabs(0.0005)]
+    fresh = [simulation_displacement_cm(v, f, *OBJECT, cache_dir=cache_dir) for v, f in hands]
+    with ObjectSimulation(*OBJECT, cache_dir=cache_dir) as world:
+        reused = [world.displacement(v, f) for v, f in hands]
+    assert world.client == -1  # disconnected on leaving the block
+    for a, b in zip(fresh, reused, strict=True):
+        np.testing.assert_array_equal(a.trajectory_m, b.trajectory_m)
+        assert a.displacement_cm == b.displacement_cm
+    held, far, one_slab = (r.displacement_cm for r in reused[:3])
+    assert held < 1.0 and far == pytest.approx(10.72, abs=0.2) and one_slab > 3.0
 
 
 def test_decomposition_is_cached_and_translation_invariant(cache_dir):

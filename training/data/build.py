@@ -63,7 +63,9 @@ PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", objects_per_category=1, grasps_per_object=2, candidates_per_batch=16,
                    max_batches=1, objects_per_shard=2, synthesis_steps=80),
     "small": Preset("small", objects_per_category=20, grasps_per_object=8),
-    "default": Preset("default", objects_per_category=150, grasps_per_object=7),
+    # Up to 10 per object: easy objects give 10, hard ones (jars, boxes) 1-3; measured mean
+    # 7.2 per object. 80 steps: 95 % of the 120-step yield at 65 % of the synthesis time.
+    "default": Preset("default", objects_per_category=150, grasps_per_object=10, synthesis_steps=80),
 }
 
 
@@ -157,10 +159,30 @@ def make_plan(preset: Preset, seed: int, categories: tuple[str, ...] | None = No
 
 
 # --------------------------------------------------------------------------- per-object work
+def _min_fingers(p: Preset, grasp_type: str) -> int:
+    return p.min_fingers_two_finger_types if grasp_type in ("pinch", "lateral") else p.min_fingers
+
+
+def _fingers_near(hand_vertices: np.ndarray, vertex_parts: np.ndarray, sdf_grid,
+                  margin_m: float = 0.001) -> np.ndarray:
+    """Fingers within the contact threshold (2 mm) plus ``margin_m`` on the SDF grid, (B,).
+
+    An upper bound on ``contact_report``'s finger count for candidates (the
+    grid's trilinear error at the surface is well under the margin), so a
+    candidate with fewer than needed can be dropped without the exact test.
+    """
+    import torch
+
+    with torch.no_grad():
+        distance = sdf_grid(torch.as_tensor(hand_vertices)).numpy()  # (B, V) metres
+    touching = distance <= 0.002 + margin_m
+    return sum(touching[:, vertex_parts == part].any(axis=1).astype(int) for part in range(1, 6))
+
+
 def _accept(p: Preset, grasp_type: str, fingers: int, depth: float, volume: float,
             displacement: float) -> bool:
-    need = p.min_fingers_two_finger_types if grasp_type in ("pinch", "lateral") else p.min_fingers
-    return (fingers >= need and depth <= p.max_depth_cm and volume <= p.max_volume_cm3
+    return (fingers >= _min_fingers(p, grasp_type) and depth <= p.max_depth_cm
+            and volume <= p.max_volume_cm3
             and displacement <= p.max_displacement_cm)
 
 
@@ -198,7 +220,7 @@ class ObjectWorker:
         from model.geometry.sdf import MeshSDF
         from model.metrics.contact import contact_report
         from model.metrics.intersection import intersection_volume_cm3, penetration_depth_cm
-        from model.metrics.simulation import simulation_displacement_cm
+        from model.metrics.simulation import ObjectSimulation
         from training.data.grasps import GRASP_TYPES
         from training.data.objects import make_object
 
@@ -218,53 +240,65 @@ class ObjectWorker:
         accepted: list[dict[str, np.ndarray]] = []
         max_power = max(1, int(np.floor(p.max_power_share * p.grasps_per_object)))
         n_power = 0
-        for batch in range(p.max_batches):
-            if len(accepted) >= p.grasps_per_object:
-                break
-            try:
-                cand = self.synth.synthesize(ov, of, p.candidates_per_batch,
-                                             seed=_seed(self.seed, entry.index, 100 + batch),
-                                             sdf=sdf_grid, surface=surface)
-            except ValueError:
-                break  # the object offers no free approach
-            order = np.argsort(cand.zone_distance_m)  # most promising first
-            for i in order:
+        world = None  # the object's physics world, made when a candidate first needs it
+        try:
+            for batch in range(p.max_batches):
                 if len(accepted) >= p.grasps_per_object:
                     break
-                if cand.max_penetration_m[i] > 0.006 or cand.zone_distance_m[i] > 0.03:
-                    continue
-                v = cand.vertices[i].astype(np.float64)
-                gtype = GRASP_TYPES[int(cand.grasp_type[i])]
-                if gtype == "power" and n_power >= max_power:
-                    continue
-                rep = contact_report(v, hand.faces, hand.vertex_parts, ov, of)
-                if not rep.in_contact or rep.fingers_in_contact < p.min_fingers_two_finger_types:
-                    continue
-                depth = penetration_depth_cm(v, hand.faces, ov, of)
-                if depth > p.max_depth_cm:
-                    continue
-                vol = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.005)
-                if vol > p.max_volume_cm3:
-                    continue
-                sim = simulation_displacement_cm(v, hand.faces, ov, of,
-                                                 cache_dir=self.cache_dir).displacement_cm
-                if not _accept(p, gtype, rep.fingers_in_contact, depth, vol, sim):
-                    continue
-                vol_1mm = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.001)
-                n_power += gtype == "power"
-                k = len(accepted)
-                sample = self._samples(entry, k, v, ov, of, obj_sdf)
-                sample.update({
-                    "global_orient": cand.global_orient[i], "hand_pose": cand.hand_pose[i],
-                    "betas": cand.betas[i], "transl": cand.transl[i],
-                    "hand_joints": cand.joints[i],
-                    "object_index": np.int32(entry.index),
-                    "grasp_type": np.uint8(GRASP_TYPE_CODES[gtype]),
-                    "metrics": np.asarray([depth, vol, vol_1mm, rep.fingers_in_contact, sim,
-                                           float(rep.in_contact)], dtype=np.float32),
-                })
-                sample.update(self._renders(entry, k, v, ov, of))
-                accepted.append(sample)
+                try:
+                    cand = self.synth.synthesize(ov, of, p.candidates_per_batch,
+                                                 seed=_seed(self.seed, entry.index, 100 + batch),
+                                                 sdf=sdf_grid, surface=surface)
+                except ValueError:
+                    break  # the object offers no free approach
+                order = np.argsort(cand.zone_distance_m)  # most promising first
+                near = _fingers_near(cand.vertices, hand.vertex_parts, sdf_grid)
+                for i in order:
+                    if len(accepted) >= p.grasps_per_object:
+                        break
+                    if cand.max_penetration_m[i] > 0.006 or cand.zone_distance_m[i] > 0.03:
+                        continue
+                    v = cand.vertices[i].astype(np.float64)
+                    gtype = GRASP_TYPES[int(cand.grasp_type[i])]
+                    if gtype == "power" and n_power >= max_power:
+                        continue
+                    if near[i] < _min_fingers(p, gtype):
+                        continue  # the SDF grid already shows too few fingers touching
+                    # Exact tests, stop at the first failure. Contact first (cheapest);
+                    # then the simulation: it rejects about half of what is left, while
+                    # depth and volume almost never reject and together cost as much.
+                    rep = contact_report(v, hand.faces, hand.vertex_parts, ov, of)
+                    if not rep.in_contact or rep.fingers_in_contact < _min_fingers(p, gtype):
+                        continue
+                    if world is None:
+                        world = ObjectSimulation(ov, of, cache_dir=self.cache_dir)
+                    sim = world.displacement(v, hand.faces).displacement_cm
+                    if sim > p.max_displacement_cm:
+                        continue
+                    depth = penetration_depth_cm(v, hand.faces, ov, of)
+                    if depth > p.max_depth_cm:
+                        continue
+                    vol = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.005)
+                    if not _accept(p, gtype, rep.fingers_in_contact, depth, vol, sim):
+                        continue
+                    vol_1mm = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.001)
+                    n_power += gtype == "power"
+                    k = len(accepted)
+                    sample = self._samples(entry, k, v, ov, of, obj_sdf)
+                    sample.update({
+                        "global_orient": cand.global_orient[i], "hand_pose": cand.hand_pose[i],
+                        "betas": cand.betas[i], "transl": cand.transl[i],
+                        "hand_joints": cand.joints[i],
+                        "object_index": np.int32(entry.index),
+                        "grasp_type": np.uint8(GRASP_TYPE_CODES[gtype]),
+                        "metrics": np.asarray([depth, vol, vol_1mm, rep.fingers_in_contact, sim,
+                                               float(rep.in_contact)], dtype=np.float32),
+                    })
+                    sample.update(self._renders(entry, k, v, ov, of))
+                    accepted.append(sample)
+        finally:
+            if world is not None:
+                world.close()
         arrays = _stack(accepted)
         record = {"id": entry.id, "category": entry.category, "split": entry.split,
                   "extent_m": entry.extent_m, "grasps": len(accepted)}

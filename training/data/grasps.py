@@ -62,8 +62,10 @@ class SynthesisConfig:
     lr_betas: float = 0.01
     beta_sigma: float = 0.8
     squeeze_step_rad: float = 0.02  # adaptive squeeze: flexion added per round ...
-    squeeze_rounds: int = 8  # ... for at most this many rounds
-    squeeze_depth_m: float = 0.0015  # until the finger presses this deep
+    squeeze_rounds: int = 16  # ... for at most this many rounds ...
+    squeeze_reach_m: float = 0.02  # ... to every finger closer than this ...
+    squeeze_depth_m: float = 0.0015  # ... until it presses this deep
+    halving_per_type: bool = True  # successive halving keeps the better half of each grasp type
 
 
 @dataclass
@@ -114,6 +116,17 @@ class GraspSynthesizer:
         pairs = [(a, b) for i, f in enumerate(_FINGERS) for g in _FINGERS[i + 1:]
                  for a in kp[f] for b in kp[g]]
         self.self_pairs = torch.as_tensor(pairs, dtype=torch.int64)
+        # Zones as a padded (Z, L) vertex table and the zones each grasp type closes on
+        # (T, Z): one batched soft-min over B x Z x L serves every type in a batch.
+        self.zone_names = sorted(self.zones)
+        longest = max(len(v) for v in self.zones.values())
+        self.zone_table = torch.zeros(len(self.zone_names), longest, dtype=torch.int64)
+        self.zone_valid = torch.zeros(len(self.zone_names), longest, dtype=torch.bool)
+        for z, name in enumerate(self.zone_names):
+            self.zone_table[z, : len(self.zones[name])] = self.zones[name]
+            self.zone_valid[z, : len(self.zones[name])] = True
+        self.type_zones = torch.as_tensor(
+            [[name in self.zones_for(t) for name in self.zone_names] for t in GRASP_TYPES])
 
     # ------------------------------------------------------------------ proxies
     def _capsules(self, rest: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -148,6 +161,27 @@ class GraspSynthesizer:
             radii.append(0.75 * float(np.quantile(d[mid], 0.05)) if mid.any() else 0.004)
         return (torch.as_tensor(a_idx), torch.as_tensor(b_idx),
                 torch.as_tensor(radii, dtype=torch.float32))
+
+    def _capsule_energy(self, points: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+        """:func:`energy.capsule_penetration` of object points in the hand's capsules, (B,).
+
+        Same value and gradient, but only the (point, capsule) pairs that
+        penetrate enter the autograd graph: they are a few of the B x 300 x 20,
+        and the dense differentiable version was 40 % of a synthesis step.
+
+        Parameters
+        ----------
+        points : (B, N, 3) object surface points, metres
+        joints : (B, 21, 3) posed keypoints, metres
+        """
+        seg_a, seg_b = joints[:, self.capsule_a], joints[:, self.capsule_b]
+        with torch.no_grad():
+            inside = E.point_segment_distance(points, seg_a, seg_b) < self.capsule_r
+        b, n, k = torch.nonzero(inside, as_tuple=True)
+        distance = E.point_segment_distance(points[b, n][:, None], seg_a[b, k][:, None],
+                                            seg_b[b, k][:, None])[:, 0, 0]
+        depth = torch.relu(self.capsule_r[k] - distance).square()
+        return torch.zeros(len(points), dtype=depth.dtype).index_add(0, b, depth)
 
     # ------------------------------------------------------------------ zones
     def _rest_normals(self) -> np.ndarray:
@@ -268,12 +302,14 @@ class GraspSynthesizer:
                 params.transl += shift[:, None] * normals
 
     def _squeeze(self, params: E.HandParameters, sdf: SDFGrid) -> None:
-        """GraspIt-style squeeze: flex each finger touching the object until it presses.
+        """GraspIt-style squeeze: flex each finger near the object until it presses.
 
         Touching contacts carry no friction in simulation; each finger whose
-        closest point is within 4 mm of the surface is flexed (all three
-        joints) by ``squeeze_step_rad`` per round until it is
+        closest point is within ``squeeze_reach_m`` of the surface is flexed
+        (all three joints) by ``squeeze_step_rad`` per round until it is
         ``squeeze_depth_m`` inside, for at most ``squeeze_rounds`` rounds.
+        Closing fingers that stopped short (up to 2 cm) as well as touching
+        ones turned a fifth more candidates into accepted grasps.
         """
         cfg = self.cfg
         flex = torch.as_tensor(self.hand.joint_axes[:, 0], dtype=torch.float32)  # (15, 3)
@@ -286,7 +322,7 @@ class GraspSynthesizer:
             pose = params.hand_pose.reshape(-1, 15, 3)
             for part, joints in finger_joints.items():
                 closest = sdf_v[:, parts == part].amin(dim=1)
-                press = (closest < 0.004) & (closest > -cfg.squeeze_depth_m)
+                press = (closest < cfg.squeeze_reach_m) & (closest > -cfg.squeeze_depth_m)
                 if bool(press.any()):
                     moved = True
                     for j in joints:
@@ -296,6 +332,25 @@ class GraspSynthesizer:
                 break
 
     # ------------------------------------------------------------------ optimise
+    def _halve(self, score: np.ndarray, types: list[str], n: int) -> np.ndarray:
+        """Indices of the ``n`` candidates that go on to the full optimisation.
+
+        Energy per zone is not comparable across grasp types (a power grasp
+        closes 12 zones, a pinch 2; the all-type ranking kept a fifth of the
+        drawn power grasps, which are accepted three to four times as often as
+        precision ones), so by default each type keeps the better part of its
+        own candidates, in proportion to how many were drawn.
+        """
+        if not self.cfg.halving_per_type:
+            return np.argsort(score, kind="stable")[:n]
+        codes = np.asarray([GRASP_TYPES.index(t) for t in types])
+        within = np.empty(len(score))  # rank inside the candidate's type, as a fraction
+        for code in np.unique(codes):
+            members = np.flatnonzero(codes == code)
+            ranks = np.argsort(np.argsort(score[members], kind="stable"), kind="stable")
+            within[members] = (ranks + 0.5) / len(members)
+        return np.lexsort((score, within))[:n]
+
     def object_sdf(self, vertices: np.ndarray, faces: np.ndarray) -> SDFGrid:
         """Fine SDF grid of the object (spacing ``sdf_spacing_m``)."""
         extent = float(np.ptp(vertices, axis=0).max()) + 2 * self.cfg.sdf_padding_m
@@ -326,7 +381,7 @@ class GraspSynthesizer:
         names = sorted(mix)
         probs = np.asarray([mix[k] for k in names], dtype=float)
         # Successive halving: 2n candidates get a short optimisation, the better
-        # half (energy per contact zone) is optimised to the end.
+        # half (energy per contact zone, per grasp type: `_halve`) is optimised to the end.
         n_all = 2 * n
         types = list(rng.choice(names, size=n_all, p=probs / probs.sum()))
         sdf = sdf or self.object_sdf(vertices, faces)
@@ -347,34 +402,24 @@ class GraspSynthesizer:
         self._back_off(params, sdf, torch.as_tensor(self._last_normals, dtype=torch.float32))
         obj_pts = torch.as_tensor(pts[rng.choice(len(pts), size=min(300, len(pts)), replace=False)],
                                   dtype=torch.float32)[None].expand(n_all, -1, -1)
-        # Zone membership as a dense (B, Z, V) mask lets one batched soft-min serve all types.
-        all_names = sorted(self.zones)
-        # Only the union of zone vertices enters the soft-min (a quarter of the hand).
-        union = torch.unique(torch.cat([self.zones[z] for z in all_names]))
-        position = {int(v): i for i, v in enumerate(union)}
-        zone_mask = torch.zeros(n_all, len(all_names), len(union), dtype=torch.bool)
-        for b, t in enumerate(types):
-            for z in self.zones_for(t):
-                cols = torch.as_tensor([position[int(v)] for v in self.zones[z]])
-                zone_mask[b, all_names.index(z), cols] = True
-        active_all = zone_mask.any(dim=2)
+        active_all = self.type_zones[torch.as_tensor([GRASP_TYPES.index(t) for t in types])]
         cfg = self.cfg
         hands_mean = self.hand.hands_mean * 0
         comps = self.hand.hands_components
 
-        def zone_distances(sdf_v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-            d = torch.abs(sdf_v[:, union] - cfg.contact_target_m)[:, None, :]
-            d = d.expand(-1, len(all_names), -1)
-            d = torch.where(mask, d, torch.full_like(d, 1.0))
-            return E.soft_min(d, 0.002, dim=2)  # (B, Z)
+        def zone_distances(sdf_v: torch.Tensor) -> torch.Tensor:
+            """Soft-min distance of every zone to the contact target, (B, Z) metres."""
+            d = torch.abs(sdf_v[:, self.zone_table] - cfg.contact_target_m)  # (B, Z, L)
+            d = torch.where(self.zone_valid, d, torch.ones(()))  # padding: 1 m, weight 0
+            return E.soft_min(d, 0.002, dim=2)
 
         def make_energy(idx: torch.Tensor):
-            mask, act, pts_b = zone_mask[idx], active_all[idx], obj_pts[idx]
+            act, pts_b = active_all[idx], obj_pts[idx]
 
             def energy(p: E.HandParameters) -> torch.Tensor:
                 out = self.hand(p.global_orient, p.hand_pose, p.betas, p.transl)
                 sdf_v = sdf(out.vertices)
-                zd = zone_distances(sdf_v, mask)
+                zd = zone_distances(sdf_v)
                 reach = 0.05
                 att = torch.where(zd < reach, zd.square(), reach * (2 * zd - reach))
                 att = (att * act).sum(dim=1)
@@ -384,9 +429,7 @@ class GraspSynthesizer:
                         + cfg.w_prior * E.pose_prior(p.hand_pose, hands_mean, comps)
                         + cfg.w_shape * E.shape_prior(p.betas)
                         + cfg.w_self * E.keypoint_separation(out.joints, self.self_pairs, 0.014)
-                        + cfg.w_capsule * E.capsule_penetration(
-                            pts_b, out.joints[:, self.capsule_a], out.joints[:, self.capsule_b],
-                            self.capsule_r))
+                        + cfg.w_capsule * self._capsule_energy(pts_b, out.joints))
 
             return energy
 
@@ -395,12 +438,11 @@ class GraspSynthesizer:
         first = max(1, int(0.35 * cfg.steps))
         everyone = torch.arange(n_all)
         score = E.optimise(params, make_energy(everyone), first, rates)
-        score = score / active_all.sum(dim=1).clamp_min(1)
-        keep = torch.sort(torch.argsort(score)[:n]).values
+        score = (score / active_all.sum(dim=1).clamp_min(1)).numpy()
+        keep = torch.as_tensor(np.sort(self._halve(score, types, n)))
         params = params.select(keep)
         types = [types[int(i)] for i in keep]
         active = active_all[keep]
-        zone_mask_keep = zone_mask[keep]
         rest_steps = cfg.steps - first
         E.optimise(params, make_energy(keep), rest_steps, rates,
                    schedule=lambda s: 1.0 if s < 0.6 * rest_steps else 0.3)
@@ -408,7 +450,7 @@ class GraspSynthesizer:
             self._squeeze(params, sdf)
             out = self.hand(params.global_orient, params.hand_pose, params.betas, params.transl)
             sdf_v = sdf(out.vertices)
-            zd = torch.where(active, zone_distances(sdf_v, zone_mask_keep), torch.zeros(1))
+            zd = torch.where(active, zone_distances(sdf_v), torch.zeros(1))
         return GraspCandidates(
             global_orient=params.global_orient.numpy().astype(np.float32),
             hand_pose=params.hand_pose.numpy().astype(np.float32),
