@@ -168,6 +168,7 @@ class Trainer:
 
             self.hand_layer = load_hand_model()
         self.step = 0
+        self.skipped_steps = 0
         self.best_val = math.inf
         self.info = manifest_info(self.data)
 
@@ -348,7 +349,13 @@ class Trainer:
                 terms = self.compute_losses(self._to_device(batch), weights)
                 self.optimizer.zero_grad(set_to_none=True)
                 terms["total"].backward()
-                self.optimizer.step()
+                if self._finite_step(terms["total"]):
+                    self.optimizer.step()
+                else:  # a non-finite loss or gradient: skip the update, keep the weights
+                    self.optimizer.zero_grad(set_to_none=True)
+                    self.skipped_steps += 1
+                    if self.dist.is_main:
+                        self._log({"event": "skipped_non_finite", "step": self.step})
                 self.scheduler.step()
                 self.step += 1
                 bar.update(1)
@@ -372,6 +379,24 @@ class Trainer:
             self._log({"event": "end", **record})
         barrier(self.dist)
         return record
+
+    def _finite_step(self, loss: torch.Tensor) -> bool:
+        """Clip gradients (``train.grad_clip``) and say whether loss and gradients are finite
+        on every rank (a gloo/nccl MIN-reduce in DDP, so all ranks skip together)."""
+        clip = self.config["train"].get("grad_clip")
+        params = [p for p in self.net.parameters() if p.grad is not None]
+        if clip:
+            norm = torch.nn.utils.clip_grad_norm_(params, float(clip))
+        else:
+            norm = torch.stack([p.grad.detach().abs().max() for p in params]).max() \
+                if params else loss.new_zeros(())
+        ok = torch.tensor(float(bool(torch.isfinite(loss.detach()) & torch.isfinite(norm))))
+        if self.dist.enabled:
+            import torch.distributed as tdist
+
+            ok = ok.to(self.dist.device)
+            tdist.all_reduce(ok, op=tdist.ReduceOp.MIN)
+        return bool(ok.item() > 0)
 
     def _record(self, terms: Mapping[str, torch.Tensor], weights: Mapping[str, float],
                 rate: float) -> dict[str, Any]:

@@ -163,3 +163,25 @@ def test_expost_prior_is_fitted_to_the_training_posteriors(fake_dataset: Path) -
     # the draws follow the fitted mean and (scaled) spread
     many = net.sample_latent(code, 4000, seed=2)[:, :8]
     assert torch.allclose(many.mean(0), net.prior_mean, atol=0.05 * float(stats["z_std_mean"]) + 1e-3)
+
+
+def test_non_finite_step_is_skipped_and_logged(fake_dataset: Path, tiny_preset: Path,
+                                               tmp_path: Path) -> None:
+    cfg = load_config(tiny_preset)
+    trainer = Trainer(cfg, fake_dataset, tmp_path / "run", progress=False)
+    original = trainer.compute_losses
+    calls = {"n": 0}
+
+    def poisoned(batch, weights, train=True):  # type: ignore[no-untyped-def]
+        terms = original(batch, weights, train)
+        calls["n"] += 1
+        if train and calls["n"] == 3:
+            terms["total"] = terms["total"] * float("nan")
+        return terms
+
+    trainer.compute_losses = poisoned  # type: ignore[method-assign]
+    trainer.fit()
+    assert trainer.skipped_steps == 1
+    assert all(torch.isfinite(v).all() for v in _state(trainer).values())
+    events = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").open()]
+    assert any(e.get("event") == "skipped_non_finite" for e in events)

@@ -51,6 +51,9 @@ def train(
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override KEY=VALUE, e.g. "
                                                     "train.lr=1e-3 (repeatable).")] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    stop_at: Annotated[int | None, typer.Option(
+        help="Stop after this step (checkpoint written; the schedule stays that of --steps; "
+             "--resume continues).")] = None,
 ) -> None:
     """Train a network; writes OUT/last.safetensors, OUT/best.safetensors, OUT/metrics.jsonl."""
     import torch
@@ -64,7 +67,7 @@ def train(
     trainer = Trainer(cfg, data=data, out=out, steps=steps, bf16=bf16, seed=seed, device=device,
                       progress=progress)
     try:
-        trainer.fit(resume=resume)
+        trainer.fit(resume=resume, stop_at=stop_at)
     finally:
         trainer.close()
 
