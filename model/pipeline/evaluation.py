@@ -316,7 +316,8 @@ def benchmark_meshing(generator: Any, clouds: Iterable[ArrayLike], num_grasps: i
         with torch.no_grad():
             code = generator.net.encode_object(enc)
         for k in range(num_grasps):
-            latent = generator.net.sample_latent(code, 1, seed + i * 1000 + k)[0]
+            with torch.no_grad():
+                latent = generator.net.sample_latent(code, 1, seed + i * 1000 + k)[0]
             bf16 = cfg.bf16
             cfg.bf16 = False
             dense = generator.decode_grasp(latent, (np.full(3, -1.0), np.full(3, 1.0)), 0, "dense")

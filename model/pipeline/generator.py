@@ -236,7 +236,7 @@ class Generator:
         if getattr(decoder, "frame_head", None) is not None:
             with torch.no_grad():
                 rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())  # type: ignore[union-attr]
-            frame = (rot[0].double().numpy(), wrist[0].double().numpy() / GF_SCALE)
+            frame = (rot[0].detach().double().numpy(), wrist[0].detach().double().numpy() / GF_SCALE)
         return _Decoded(seed, (mesh.vertices / GF_SCALE).astype(np.float32), mesh.faces, parts,
                         mesh.num_queries, lf.num_queries - mesh.num_queries,
                         float(mesh.timings["total"]), frame)
