@@ -6,18 +6,18 @@ DATA=${DATA:-/work/data/small}
 RUNS=${RUNS:-runs}
 # 1. dataset (2 workers, ~32 min on 2 cores)
 graspfield data build --preset small --out "$DATA" --workers 2
-# 2. grasping-field VAE gf-grasp-v1 (11 min). The overrides pin the preset as it was for v1
-#    (plain xyz input x 8, lr 5e-4; the preset has since moved to Fourier features). Part head
-#    over the second half with a weight that does not swamp the SDF loss; KL weight 0.1 per grasp
-#    divided by the 2048 query points the SDF loss is averaged over (the paper sums over points;
-#    0.1 on a per-point mean collapses the posterior).
-graspfield train --config gf-grasp-cpu --data "$DATA" --out "$RUNS/gf-grasp-v1" --bf16 --threads 2 \
-  --steps 1200 --set losses.part.start=0.5 --set losses.part.weight=0.02 --set losses.kl.weight=5e-5 \
-  --set model.decoder.fourier_bands=0 --set model.decoder.xyz_scale=8.0 --set train.lr=5e-4
+# 2. hand-frame grasping field gf-grasp-v1 (v1.1; docs/MODEL_CARD.md). The preset's schedule is
+#    2,200 steps; the bundled weights are its step-1,000 state (the full run diverged at ~1,770
+#    before the trainer skipped non-finite steps), ~30 min on 1 thread; then the ex-post
+#    sampling prior (temperature 0.7), 42 s.
+graspfield train --config gf-grasp-cpu-frame --data "$DATA" --out "$RUNS/gf-grasp-v2f" --bf16 --threads 1 \
+  --stop-at 1000
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v2f/last.safetensors" --data "$DATA" \
+  --out "$RUNS/gf-grasp-v2f/final.safetensors" --passes 2 --temperature 0.7 --threads 2
 # 3. the paper's baseline (parameter regression), 9 min
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
   --steps 600 --set losses.kl.weight=1e-4
-cp "$RUNS/gf-grasp-v1/best.safetensors" model/checkpoints/gf-grasp-v1.safetensors
+cp "$RUNS/gf-grasp-v2f/final.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (GF+L: one decoder, interpenetration + contact
