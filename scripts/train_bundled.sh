@@ -21,7 +21,8 @@ cp "$RUNS/gf-grasp-v2f/final.safetensors" model/checkpoints/gf-grasp-v1.safetens
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (GF+L: one decoder, interpenetration + contact
-#    losses from half-way; issue 7), ~25 min on 2 cores
-graspfield train --config gf-recon-cpu-l --data "$DATA" --out "$RUNS/gf-recon-v1" --bf16 --threads 2 \
-  --steps 3000
+#    losses from half-way; issue 7), ~15 min; one torch thread (two threads on cores shared
+#    with another job ran 8x slower: oversubscription)
+graspfield train --config gf-recon-cpu-l --data "$DATA" --out "$RUNS/gf-recon-v1" --bf16 --threads 1 \
+  --steps 2000
 cp "$RUNS/gf-recon-v1/last.safetensors" model/checkpoints/gf-recon-v1.safetensors  # not best: val_loss is masked before the switch, unmasked after
