@@ -25,4 +25,5 @@ cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.
 #    with another job ran 8x slower: oversubscription)
 graspfield train --config gf-recon-cpu-l --data "$DATA" --out "$RUNS/gf-recon-v1" --bf16 --threads 1 \
   --steps 2000
-cp "$RUNS/gf-recon-v1/last.safetensors" model/checkpoints/gf-recon-v1.safetensors  # not best: val_loss is masked before the switch, unmasked after
+# Not bundled yet: this run diverged at step 1840 (docs/MODEL_CARD.md). Once a run is good:
+# cp "$RUNS/gf-recon-v1/last.safetensors" model/checkpoints/gf-recon-v1.safetensors  # not best: val_loss is masked before the switch, unmasked after
