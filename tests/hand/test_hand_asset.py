@@ -125,10 +125,24 @@ def test_ninety_degree_flexion_criterion(hand, rest, finger_volumes, joint):
 
 @pytest.mark.slow
 def test_bundled_asset_is_what_the_script_builds(tmp_path):
-    """Rebuilding into a temp dir reproduces every array of the bundled npz."""
-    from model.hand.build_open_hand import ASSET_PATH, main
+    """Rebuilding into a temp dir reproduces every array of the bundled npz.
 
-    built = main(tmp_path / "open_hand_right.npz")
+    The build runs in a single-threaded subprocess: with OpenMP threads (remeshing in
+    pymeshlab) the reduction order can vary, and one clean-clone run under load rebuilt
+    1,868 instead of 1,869 vertices; single-threaded it is reproducible.
+    """
+    import os
+    import subprocess
+    import sys
+
+    from model.hand.build_open_hand import ASSET_PATH
+
+    built = tmp_path / "open_hand_right.npz"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           "OPENBLAS_NUM_THREADS": "1"}
+    code = ("import sys; from pathlib import Path; from model.hand.build_open_hand import main; "
+            "main(Path(sys.argv[1]))")
+    subprocess.run([sys.executable, "-c", code, str(built)], check=True, env=env, timeout=600)
     with np.load(built, allow_pickle=False) as new, np.load(ASSET_PATH, allow_pickle=False) as old:
         assert sorted(new.files) == sorted(old.files)
         for key in old.files:
