@@ -91,17 +91,25 @@ class _BranchEvaluator:
         return sdf, parts
 
 
+def latent_hand_frame(net: torch.nn.Module, latent: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The wrist frame a hand-frame field's latent carries: rotation (3, 3) and wrist (3,)
+    GF units, float32, no grad; None for fields without a frame."""
+    decoder = getattr(net, "decoder", None)
+    if decoder is None or getattr(decoder, "frame_head", None) is None:
+        return None
+    with torch.no_grad():
+        rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())
+    return rot[0].float(), wrist[0].float()
+
+
 def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
                   ) -> Callable[[torch.Tensor], dict[str, torch.Tensor]] | None:
     """A per-latent evaluator for the project's decoders, or None for other networks."""
     decoder = getattr(net, "decoder", None)
     if decoder is None or getattr(decoder, "training", False):
         return None
-    frame = None
-    if getattr(decoder, "frame_head", None) is not None:
-        with torch.no_grad():
-            rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())
-        frame = (rot[0], wrist[0])
+    frame = latent_hand_frame(net, latent)
 
     def with_local(points: torch.Tensor) -> torch.Tensor:
         """[x_gf, x_local] for hand-frame decoders (see HandFrameHead), else x_gf."""
@@ -248,12 +256,11 @@ loss clamp δ: what the network is trained to answer far from the hand)."""
 def _local_hand_box(net: torch.nn.Module, latent: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None:
     """(R, wrist, lo, hi) of a hand-frame field's hand box in GF units, or None."""
-    decoder = getattr(net, "decoder", None)
-    if decoder is None or getattr(decoder, "frame_head", None) is None:
+    frame = latent_hand_frame(net, latent)
+    if frame is None:
         return None
-    rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())
     lo, hi = (torch.tensor(b, dtype=torch.float32) * GF_SCALE for b in HAND_BOX_LOCAL_M)
-    return rot[0].float(), wrist[0].float(), lo, hi
+    return frame[0], frame[1], lo, hi
 
 
 def hand_frame_bounds(net: torch.nn.Module, latent: torch.Tensor,
@@ -265,15 +272,14 @@ def hand_frame_bounds(net: torch.nn.Module, latent: torch.Tensor,
     Returns ``outer`` unchanged for fields without a hand frame (or when the placed box
     misses ``outer``).
     """
-    decoder = getattr(net, "decoder", None)
-    if decoder is None or getattr(decoder, "frame_head", None) is None:
+    frame = latent_hand_frame(net, latent)
+    if frame is None:
         return outer
-    with torch.no_grad():
-        rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())
+    rot, wrist = frame
     lo_l, hi_l = (np.asarray(b, dtype=np.float64) for b in HAND_BOX_LOCAL_M)
     corners = np.array([[x, y, z] for x in (lo_l[0], hi_l[0]) for y in (lo_l[1], hi_l[1])
                         for z in (lo_l[2], hi_l[2])]) * GF_SCALE
-    placed = corners @ rot[0].double().numpy().T + wrist[0].double().numpy()
+    placed = corners @ rot.double().numpy().T + wrist.double().numpy()
     lo = np.maximum(placed.min(axis=0), outer[0])
     hi = np.minimum(placed.max(axis=0), outer[1])
     if np.any(hi <= lo):

@@ -33,6 +33,7 @@ from model.pipeline.field import (
     LatentField,
     extract_hand_mesh,
     hand_frame_bounds,
+    latent_hand_frame,
     meshing_bounds,
     vertex_parts,
 )
@@ -210,8 +211,8 @@ class Generator:
         best, best_d = None, np.inf
         for t in range(tries):
             latent = self.net.sample_latent(object_code, 1, seed + 1_000_003 * t)
-            rot, wrist = decoder.hand_frame(latent)  # type: ignore[union-attr]
-            palm = (rot[0] @ self._palm_local_gf() + wrist[0]).double().numpy() / GF_SCALE
+            rot, wrist = latent_hand_frame(self.net, latent)  # type: ignore[misc]
+            palm = (rot @ self._palm_local_gf() + wrist).double().numpy() / GF_SCALE
             d = float(tree.query(palm)[0])
             if d < best_d:
                 best, best_d = latent, d
@@ -231,12 +232,9 @@ class Generator:
                                  lipschitz=cfg.lipschitz,
                                  first_stage_resolution=cfg.first_stage_resolution)
         parts = vertex_parts(lf, mesh.vertices)
-        frame = None
-        decoder = getattr(self.net, "decoder", None)
-        if getattr(decoder, "frame_head", None) is not None:
-            with torch.no_grad():
-                rot, wrist = decoder.hand_frame(latent.reshape(1, -1).float())  # type: ignore[union-attr]
-            frame = (rot[0].detach().double().numpy(), wrist[0].detach().double().numpy() / GF_SCALE)
+        gf_frame = latent_hand_frame(self.net, latent)
+        frame = None if gf_frame is None else (gf_frame[0].double().numpy(),
+                                               gf_frame[1].double().numpy() / GF_SCALE)
         return _Decoded(seed, (mesh.vertices / GF_SCALE).astype(np.float32), mesh.faces, parts,
                         mesh.num_queries, lf.num_queries - mesh.num_queries,
                         float(mesh.timings["total"]), frame)

@@ -28,11 +28,9 @@ def test_kabsch_recovers_a_rotation() -> None:
     assert torch.allclose(t, torch.tensor([0.1, -0.2, 0.3]).expand(2, 3), atol=1e-4)
 
 
-def test_fit_round_trip_joint_error_below_3mm() -> None:
-    """Surface points of known moderate poses (true part labels) fit back to <= 0.3 cm."""
-    hand = load_hand_model()
-    gen = torch.Generator().manual_seed(0)
-    g = 3
+def _known_hands(hand, seed: int, g: int = 3):  # type: ignore[no-untyped-def]
+    """``g`` random moderate hands and 1,000 part-labelled surface points of each."""
+    gen = torch.Generator().manual_seed(seed)
     coeffs = torch.randn(g, 45, generator=gen) * 0.5 / (1 + torch.arange(45) / 4)
     pose = hand.hands_mean[None] + coeffs @ hand.hands_components
     orient = torch.randn(g, 3, generator=gen)
@@ -45,6 +43,14 @@ def test_fit_round_trip_joint_error_below_3mm() -> None:
         p, _, faces = sample_surface(truth.vertices[k].numpy(), hand.faces, 1000, seed=k)
         points.append(p)
         parts.append(hand.face_parts[faces])
+    return truth, orient, points, parts
+
+
+def test_fit_round_trip_joint_error_below_3mm() -> None:
+    """Surface points of known moderate poses (true part labels) fit back to <= 0.3 cm."""
+    hand = load_hand_model()
+    g = 3
+    truth, _, points, parts = _known_hands(hand, seed=0, g=g)
     fit = fit_hand(hand, points, parts, FitConfig(), seed=0)
     error_cm = (fit.joints - truth.joints).norm(dim=-1).mean(-1) * 100
     assert float(error_cm.max()) <= 0.3, error_cm
@@ -58,23 +64,10 @@ def test_fit_from_known_wrist_frames_with_the_generators_frame_settings() -> Non
     from model.pipeline.generator import GeneratorConfig
 
     hand = load_hand_model()
-    gen = torch.Generator().manual_seed(1)
-    g = 3
-    coeffs = torch.randn(g, 45, generator=gen) * 0.5 / (1 + torch.arange(45) / 4)
-    pose = hand.hands_mean[None] + coeffs @ hand.hands_components
-    orient = torch.randn(g, 3, generator=gen)
-    betas = 0.5 * torch.randn(g, 10, generator=gen)
-    transl = 0.05 * torch.randn(g, 3, generator=gen)
-    with torch.no_grad():
-        truth = hand(orient, pose, betas, transl)
-    points, parts, frames = [], [], []
+    truth, orient, points, parts = _known_hands(hand, seed=1)
     tilt = axis_angle_to_matrix(torch.tensor([0.1, -0.05, 0.08]))  # ~8 degrees off
-    for k in range(g):
-        p, _, faces = sample_surface(truth.vertices[k].numpy(), hand.faces, 1000, seed=k)
-        points.append(p)
-        parts.append(hand.face_parts[faces])
-        rot = tilt @ axis_angle_to_matrix(orient[k])
-        frames.append((rot.numpy(), truth.joints16[k, 0].numpy() + 0.005))
+    frames = [((tilt @ axis_angle_to_matrix(orient[k])).numpy(),
+               truth.joints16[k, 0].numpy() + 0.005) for k in range(len(points))]
     fit = fit_hand(hand, points, parts, GeneratorConfig().frame_fit, seed=0, frames=frames)
     error_cm = (fit.joints - truth.joints).norm(dim=-1).mean(-1) * 100
     assert float(error_cm.max()) <= 0.3, error_cm
