@@ -24,6 +24,15 @@ back of the hand towards +y (palm faces -y), thumb on the -z side.
 Run ``python -m model.hand.build_open_hand`` (or ``graspfield hand build``) to
 regenerate ``model/hand/assets/open_hand_right.npz``; the output is
 bit-identical for the same code and numpy version.
+
+The one step that is not reproducible is MeshLab's isotropic remeshing: its
+output depends on the process's heap layout (the same binaries and the same
+input gave 1,869 vertices in one virtual environment and 1,868 in another,
+each reproducibly). Its output, the *design mesh* (float64 vertices before
+projection, int32 faces, ~75 kB), is therefore pinned in
+``model/hand/assets/open_hand_design_mesh.npz`` and every later step starts
+from it. ``--remesh`` (``build(remesh=True)``) recomputes it with pymeshlab;
+the tests check that a fresh remesh agrees with the pinned one in shape.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ import numpy as np
 from model.hand import sdf_primitives as sp
 
 ASSET_PATH = Path(__file__).parent / "assets" / "open_hand_right.npz"
+DESIGN_MESH_PATH = Path(__file__).parent / "assets" / "open_hand_design_mesh.npz"
 ASSET_VERSION = 1
 
 # MANO chains: (first joint, name, part label). Joints a, a+1, a+2.
@@ -218,7 +228,7 @@ def hand_sdf(sk: Skeleton, p: np.ndarray) -> np.ndarray:
 
 
 def mesh_design(sk: Skeleton, spacing: float = 0.0011, edge_length: float = 0.0052):
-    """Marching cubes of the design SDF, isotropic remeshing, projection to the surface.
+    """Marching cubes of the design SDF and isotropic remeshing (not yet projected).
 
     Isotropic remeshing (MeshLab, via ``pymeshlab``, a build-time-only
     dependency) gives near-equilateral triangles of ``edge_length`` metres, so
@@ -226,7 +236,7 @@ def mesh_design(sk: Skeleton, spacing: float = 0.0011, edge_length: float = 0.00
 
     Returns
     -------
-    vertices : (V, 3) float64, metres
+    vertices : (V, 3) float64, metres, near (not on) the design surface
     faces : (F, 3) int64
     """
     import pymeshlab
@@ -247,8 +257,37 @@ def mesh_design(sk: Skeleton, spacing: float = 0.0011, edge_length: float = 0.00
                                             targetlen=pymeshlab.PureValue(edge_length),
                                             featuredeg=60)
     mesh = ms.current_mesh()
-    v = _project_to_surface(sk, np.asarray(mesh.vertex_matrix(), dtype=np.float64), 3)
-    return v, np.asarray(mesh.face_matrix(), dtype=np.int64)
+    return (np.asarray(mesh.vertex_matrix(), dtype=np.float64),
+            np.asarray(mesh.face_matrix(), dtype=np.int64))
+
+
+def design_mesh(sk: Skeleton, remesh: bool = False,
+                path: Path = DESIGN_MESH_PATH) -> tuple[np.ndarray, np.ndarray]:
+    """The rest mesh on the design surface: pinned remesh output, projected.
+
+    Parameters
+    ----------
+    sk : the rest skeleton (its SDF is the surface the vertices are projected to).
+    remesh : recompute the remeshed topology with pymeshlab (and write it to
+        ``path``) instead of reading the pinned one. The result can differ from
+        the pinned mesh by a vertex or two (see the module docstring).
+    path : the pinned design mesh (``.npz`` with ``vertices`` (V, 3) float64
+        metres and ``faces`` (F, 3) int32).
+
+    Returns
+    -------
+    vertices : (V, 3) float64, metres, on the zero level set of the design SDF
+    faces : (F, 3) int64
+    """
+    if remesh:
+        v0, f = mesh_design(sk)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, vertices=v0, faces=f.astype(np.int32))
+    else:
+        with np.load(path, allow_pickle=False) as data:
+            v0 = np.asarray(data["vertices"], dtype=np.float64)
+            f = np.asarray(data["faces"], dtype=np.int64)
+    return _project_to_surface(sk, v0, 3), f
 
 
 def _project_to_surface(sk: Skeleton, v: np.ndarray, iterations: int = 4) -> np.ndarray:
@@ -663,11 +702,16 @@ def tip_vertices(v: np.ndarray, vparts: np.ndarray, sk: Skeleton) -> np.ndarray:
     return np.asarray(ids, dtype=np.int64)
 
 
-def build(seed: int = 0, n_variants: int = 160, n_poses: int = 4000) -> dict[str, np.ndarray]:
-    """Build every array of the open hand asset (MANO keys plus project extras)."""
+def build(seed: int = 0, n_variants: int = 160, n_poses: int = 4000,
+          remesh: bool = False) -> dict[str, np.ndarray]:
+    """Build every array of the open hand asset (MANO keys plus project extras).
+
+    ``remesh=True`` recomputes (and re-pins) the design mesh with pymeshlab;
+    by default the pinned one is used, which makes the build bit-identical.
+    """
     rng = np.random.default_rng(seed)
     sk = make_skeleton()
-    v, f = mesh_design(sk)
+    v, f = design_mesh(sk, remesh=remesh)
     weights = skinning_weights(sk, v, f)
     vparts, fparts = part_labels(weights, f)
 
@@ -713,13 +757,15 @@ def build(seed: int = 0, n_variants: int = 160, n_poses: int = 4000) -> dict[str
             for k, a in arrays.items()}
 
 
-def main(out: Path = ASSET_PATH, seed: int = 0) -> Path:
+def main(out: Path = ASSET_PATH, seed: int = 0, remesh: bool = False) -> Path:
     """Build the asset and write it as an ``.npz`` (no pickled objects)."""
-    arrays = build(seed)
+    arrays = build(seed, remesh=remesh)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out, **arrays)
     return out
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(remesh="--remesh" in sys.argv[1:])

@@ -127,9 +127,9 @@ def test_ninety_degree_flexion_criterion(hand, rest, finger_volumes, joint):
 def test_bundled_asset_is_what_the_script_builds(tmp_path):
     """Rebuilding into a temp dir reproduces every array of the bundled npz.
 
-    The build runs in a single-threaded subprocess: with OpenMP threads (remeshing in
-    pymeshlab) the reduction order can vary, and one clean-clone run under load rebuilt
-    1,868 instead of 1,869 vertices; single-threaded it is reproducible.
+    The build starts from the pinned design mesh (MeshLab's remeshing depends on the
+    heap layout; see ``test_fresh_remesh_matches_the_pinned_design_mesh``) and runs in a
+    single-threaded subprocess so that BLAS reductions keep one order.
     """
     import os
     import subprocess
@@ -152,3 +152,35 @@ def test_bundled_asset_is_what_the_script_builds(tmp_path):
                 np.testing.assert_allclose(a, b, atol=1e-6, rtol=0, err_msg=key)
             else:
                 assert np.array_equal(a, b), key
+
+
+@pytest.mark.slow
+def test_fresh_remesh_matches_the_pinned_design_mesh():
+    """pymeshlab's remesh of the design SDF agrees with the pinned design mesh in shape.
+
+    Its topology can differ by a vertex or two between processes (1,868 vs 1,869 seen
+    with identical binaries and input), so this compares counts and surfaces.
+    """
+    pytest.importorskip("pymeshlab")
+    from model.hand.build_open_hand import DESIGN_MESH_PATH, design_mesh, make_skeleton, mesh_design
+
+    sk = make_skeleton()
+    with np.load(DESIGN_MESH_PATH, allow_pickle=False) as pinned:
+        v_pin, f_pin = pinned["vertices"], pinned["faces"]
+    v_new, f_new = mesh_design(sk)
+    assert abs(len(v_new) - len(v_pin)) <= 0.01 * len(v_pin)
+    assert abs(len(f_new) - len(f_pin)) <= 0.01 * len(f_pin)
+    assert trimesh.Trimesh(v_new, f_new, process=False).is_watertight
+    # Same surface: vertices of each mesh lie on the other mesh (5.2 mm edges: where the
+    # topologies differ, a vertex can sit up to a chord's sag plus a flip away, ~1 mm).
+    pin_mesh = trimesh.Trimesh(v_pin, f_pin, process=False)
+    new_mesh = trimesh.Trimesh(v_new, f_new, process=False)
+    _, d1, _ = trimesh.proximity.closest_point(pin_mesh, v_new)
+    _, d2, _ = trimesh.proximity.closest_point(new_mesh, v_pin)
+    assert max(d1.max(), d2.max()) < 2e-3
+    assert max(d1.mean(), d2.mean()) < 2e-4
+    # The bundled rest mesh is the pinned design mesh projected onto the design surface.
+    v_proj, f_proj = design_mesh(sk)
+    hand = load_hand_model(dtype=torch.float64)
+    assert np.array_equal(f_proj, hand.faces)
+    np.testing.assert_allclose(v_proj, hand.v_template.numpy(), atol=1e-6, rtol=0)

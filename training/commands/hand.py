@@ -26,12 +26,15 @@ _FOV_DEG = 38.0
 def build(
     out: Annotated[Path | None, typer.Option(help="Output .npz (default: the bundled asset).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the shape and pose sampling.")] = 0,
+    remesh: Annotated[bool, typer.Option(
+        help="Recompute (and re-pin) the design mesh with pymeshlab; its topology depends on "
+             "the process's heap layout, so the hand hash can change.")] = False,
 ) -> None:
     """Rebuild the open hand asset deterministically and print its hash and sizes."""
     from model.hand.build_open_hand import ASSET_PATH, main
     from model.hand.model import load_hand_model
 
-    path = main(out or ASSET_PATH, seed=seed)
+    path = main(out or ASSET_PATH, seed=seed, remesh=remesh)
     hand = load_hand_model(path)
     stats = hand_stats(hand)
     typer.echo(f"wrote {path}")
