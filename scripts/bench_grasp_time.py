@@ -26,6 +26,8 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--resolution", type=int, default=None,
+                        help="meshing grid points per axis (default: the Generator's)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -33,7 +35,10 @@ def main() -> None:
     from model.pipeline.generator import Generator, GeneratorConfig
     from training.dataset import GraspShardDataset
 
-    gen = Generator.from_checkpoint(args.checkpoint, config=GeneratorConfig(metrics=False))
+    config = GeneratorConfig(metrics=False)
+    if args.resolution is not None:
+        config.resolution = args.resolution
+    gen = Generator.from_checkpoint(args.checkpoint, config=config)
     ds = GraspShardDataset(args.data, "test", queries_per_grasp=0, object_points=3000,
                            hand_points=16)
     clouds, seen = [], set()

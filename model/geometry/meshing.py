@@ -172,10 +172,11 @@ def _evaluate_new(
     """Evaluate the not yet known grid points among ``indices`` (n, 3), in place."""
     if len(indices) == 0:
         return
-    flat = np.unique(np.ravel_multi_index(indices.T, known.shape))
-    flat = flat[~known.reshape(-1)[flat]]
+    flat = np.ravel_multi_index(indices.T, known.shape)
+    flat = flat[~known.reshape(-1)[flat]]  # drop known points before sorting (most are)
     if len(flat) == 0:
         return
+    flat = np.unique(flat)
     new = np.stack(np.unravel_index(flat, known.shape), axis=1).astype(np.int64)
     values.reshape(-1)[flat] = evaluate(_grid_points(new, origin, spacing))
     known.reshape(-1)[flat] = True
@@ -219,6 +220,13 @@ def _centre_test(
     return cells[np.abs(centre_values) < band]
 
 
+def _unique_rows(cells: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """``np.unique(cells, axis=0)`` for cell indices in ``[0, n)³`` (same sorted order),
+    through a 1-D unique of their ravelled indices: several times faster."""
+    flat = np.unique(np.ravel_multi_index(cells.T, (n, n, n)))
+    return np.stack(np.unravel_index(flat, (n, n, n)), axis=1).astype(np.int64)
+
+
 def _trace_surface(
     evaluate: _CountingField,
     values: NDArray[np.float32],
@@ -240,7 +248,7 @@ def _trace_surface(
     evaluated, is updated in place; seeds already visited are skipped.
     """
     n_cells = known.shape[0] - 1
-    frontier = np.unique(seeds, axis=0) if len(seeds) else seeds
+    frontier = _unique_rows(seeds, n_cells) if len(seeds) else seeds
     if len(frontier):
         frontier = frontier[~visited[frontier[:, 0], frontier[:, 1], frontier[:, 2]]]
     while len(frontier):
@@ -262,7 +270,7 @@ def _trace_surface(
         in_grid = np.all((candidates >= 0) & (candidates < n_cells), axis=1)
         candidates = candidates[in_grid]
         candidates = candidates[~visited[candidates[:, 0], candidates[:, 1], candidates[:, 2]]]
-        frontier = np.unique(candidates, axis=0) if len(candidates) else candidates
+        frontier = _unique_rows(candidates, n_cells) if len(candidates) else candidates
 
 
 def _adaptive_grid(

@@ -28,6 +28,7 @@ from model.metrics.simulation import (
     convex_decomposition,
     simulation_displacement_cm,
 )
+from model.metrics.solid import Solid
 
 __all__ = [
     "PART_NAMES",
@@ -36,6 +37,7 @@ __all__ = [
     "DiversityResult",
     "ObjectSimulation",
     "SimulationResult",
+    "Solid",
     "VhacdParams",
     "align_scale_translation",
     "chamfer_distance_cm2",

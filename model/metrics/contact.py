@@ -14,7 +14,7 @@ positive tolerance; we default to 2 mm (about a fifth of a finger's
 thickness, and below what is visible as a gap in renders). Pass
 ``threshold_m=0.0`` for the strict paper definition.
 
-The sign uses the generalised winding number of the object, so slightly
+The sign uses the (fast) generalised winding number of the object, so slightly
 non-watertight objects still work.
 """
 
@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from model.geometry.sdf import MeshSDF, as_mesh, as_points
+from model.geometry.sdf import as_mesh, as_points
+from model.metrics.solid import Solid
 
 __all__ = [
     "FINGER_NAMES",
@@ -79,6 +80,7 @@ def contact_report(
     object_vertices: ArrayLike,
     object_faces: ArrayLike,
     threshold_m: float = 0.002,
+    object_solid: Solid | None = None,
 ) -> ContactReport:
     """Which hand vertices and parts touch or penetrate the object.
 
@@ -94,6 +96,8 @@ def contact_report(
     object_faces : (m, 3) int
     threshold_m : float, metres
         Vertices with signed distance ``<= threshold_m`` are in contact.
+    object_solid : Solid, optional
+        The object mesh already prepared (same vertices and faces), shared across calls.
 
     Returns
     -------
@@ -101,7 +105,7 @@ def contact_report(
     """
     hand_v, _ = as_mesh(hand_vertices, hand_faces)
     obj_v, obj_f = as_mesh(object_vertices, object_faces)
-    sdf = MeshSDF(obj_v, obj_f, sign_type="winding_number")(as_points(hand_v))
+    sdf = (object_solid or Solid(obj_v, obj_f)).signed_distance(as_points(hand_v))
     touching = sdf <= float(threshold_m)
     per_part: dict[str, bool] = {}
     fingers = 0

@@ -29,13 +29,13 @@ by one. The count is exactly that of testing every voxel centre.
 
 from __future__ import annotations
 
-import igl
 import numpy as np
 from numpy.typing import ArrayLike
 
 from model.geometry.sampling import sample_surface
-from model.geometry.sdf import MeshSDF, as_mesh
-from model.geometry.voxels import contains, grid_for_bounds
+from model.geometry.sdf import as_mesh
+from model.geometry.voxels import grid_for_bounds
+from model.metrics.solid import Solid, close_boundary_loops
 
 __all__ = [
     "close_boundary_loops",
@@ -50,76 +50,11 @@ _TOP_BLOCK = 32  # voxels per block edge at the coarsest level (a power of two)
 _LEAF_BLOCK = 1  # voxels are tested one by one only inside blocks of this edge
 
 
-def close_boundary_loops(vertices: ArrayLike, faces: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    """Cap every open boundary loop of a mesh with a triangle fan.
-
-    Each loop gets one new vertex at its centroid; cap triangles are oriented
-    consistently with the adjacent faces. A closed mesh is returned as is.
-
-    Parameters
-    ----------
-    vertices : (v, 3) float, metres
-    faces : (f, 3) int
-
-    Returns
-    -------
-    vertices : (v + loops, 3) float64, metres
-    faces : (f + cap faces, 3) int64
-    """
-    v, f = as_mesh(vertices, faces)
-    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    n = len(v)
-    forward = directed[:, 0] * n + directed[:, 1]
-    backward = directed[:, 1] * n + directed[:, 0]
-    boundary = directed[~np.isin(forward, backward)]
-    if len(boundary) == 0:
-        return v, f
-    next_vertex = dict(zip(boundary[:, 0].tolist(), boundary[:, 1].tolist(), strict=True))
-    new_vertices = [v]
-    new_faces = [f]
-    visited: set[int] = set()
-    for start in boundary[:, 0].tolist():
-        if start in visited:
-            continue
-        loop = [start]
-        visited.add(start)
-        current = next_vertex.get(start)
-        while current is not None and current != start and current not in visited:
-            loop.append(current)
-            visited.add(current)
-            current = next_vertex.get(current)
-        if current != start or len(loop) < 3:
-            continue  # not a simple closed loop (non-manifold boundary): leave it open
-        centre_id = n + len(new_vertices) - 1
-        new_vertices.append(v[loop].mean(axis=0, keepdims=True))
-        ring = np.asarray(loop, dtype=np.int64)
-        # Boundary edge a->b belongs to an existing face; the cap uses b->a.
-        cap = np.stack([np.roll(ring, -1), ring, np.full(len(ring), centre_id)], axis=1)
-        new_faces.append(cap)
-    return np.concatenate(new_vertices), np.concatenate(new_faces)
-
-
-class _Solid:
-    """Inside test and unsigned surface distance for one closed mesh."""
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
-        self.vertices, self.faces = close_boundary_loops(vertices, faces)
-        self._tree = igl.AABB()
-        self._tree.init(self.vertices, self.faces)
-
-    def distance(self, points: np.ndarray) -> np.ndarray:
-        sq, _, _ = self._tree.squared_distance(self.vertices, self.faces, points)
-        return np.sqrt(np.maximum(sq, 0.0))
-
-    def contains(self, points: np.ndarray) -> np.ndarray:
-        return contains(points, self.vertices, self.faces)
-
-
 _CHILD_OFFSETS = np.indices((2, 2, 2)).reshape(3, -1).T  # (8, 3)
 
 
 def _count_inside_all(
-    solids: list[_Solid], origin: np.ndarray, shape: tuple[int, int, int], pitch: float
+    solids: list[Solid], origin: np.ndarray, shape: tuple[int, int, int], pitch: float
 ) -> int:
     """Number of lattice voxel centres in ``shape`` that are inside every solid."""
     n = np.asarray(shape, dtype=np.int64)
@@ -175,6 +110,7 @@ def intersection_volume_cm3(
     object_vertices: ArrayLike,
     object_faces: ArrayLike,
     pitch_m: float = 0.005,
+    object_solid: Solid | None = None,
 ) -> float:
     """Volume inside both the hand and the object, by solid voxelisation, cm³.
 
@@ -187,6 +123,9 @@ def intersection_volume_cm3(
     object_faces : (m, 3) int
     pitch_m : float, metres
         Voxel edge; 0.005 (paper) or 0.001.
+    object_solid : Solid, optional
+        The object mesh already prepared (:class:`model.metrics.solid.Solid` of the same
+        vertices and faces), shared across calls.
 
     Returns
     -------
@@ -206,7 +145,7 @@ def intersection_volume_cm3(
     if 0 in shape:
         return 0.0
     # The object first: it is usually the simpler solid and prunes more.
-    solids = [_Solid(obj_v, obj_f), _Solid(hand_v, hand_f)]
+    solids = [object_solid or Solid(obj_v, obj_f), Solid(hand_v, hand_f)]
     count = _count_inside_all(solids, origin, shape, pitch)
     return count * pitch**3 * _CM3_PER_M3
 
@@ -241,6 +180,7 @@ def penetration_depth_cm(
     object_faces: ArrayLike,
     n_samples: int = 10_000,
     seed: int = 0,
+    object_solid: Solid | None = None,
 ) -> float:
     """Deepest hand surface point inside the object, cm.
 
@@ -255,11 +195,15 @@ def penetration_depth_cm(
         Hand surface samples added to the hand vertices.
     seed : int
         Seed of the surface samples; same seed, same result.
+    object_solid : Solid, optional
+        The object mesh already prepared (same vertices and faces), shared across calls.
 
     Returns
     -------
     float
-        ``max(0, -min signed distance of hand surface points to the object)``, cm.
+        ``max(0, -min signed distance of hand surface points to the object)``, cm: the
+        distance to the surface of the hand points inside the object (fast winding
+        number), the farthest one.
     """
     points = hand_surface_points(hand_vertices, hand_faces, n_samples, seed)
     obj_v, obj_f = as_mesh(object_vertices, object_faces)
@@ -267,5 +211,9 @@ def penetration_depth_cm(
     near = np.all((points >= lower) & (points <= upper), axis=1)  # cheap pre-filter
     if not near.any():
         return 0.0
-    sdf = MeshSDF(obj_v, obj_f, sign_type="winding_number")(points[near])
-    return float(max(0.0, -float(sdf.min())) * _CM_PER_M)
+    solid = object_solid or Solid(obj_v, obj_f)
+    candidates = points[near]
+    inside = candidates[solid.contains(candidates)]
+    if len(inside) == 0:
+        return 0.0
+    return float(solid.distance(inside).max() * _CM_PER_M)

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from model.geometry.frames import GF_SCALE
 from model.geometry.sampling import sample_surface
 from model.hand import PART_NAMES, HandModel
+from model.metrics.solid import Solid as _Solid
 from model.pipeline.results import GraspMetrics
 
 COLUMNS = ("GT", "Baseline", "GF", "GF + refinement")
@@ -36,7 +37,7 @@ CLOUD_POINTS = 3000
 
 def grasp_metrics(hand_vertices: ArrayLike, hand_faces: ArrayLike, vertex_parts: ArrayLike,
                   object_vertices: ArrayLike, object_faces: ArrayLike,
-                  depth_samples: int = 2000) -> GraspMetrics:
+                  depth_samples: int = 2000, object_solid: _Solid | None = None) -> GraspMetrics:
     """Contact, penetration depth and intersection volume of one hand against one object.
 
     Parameters
@@ -47,14 +48,19 @@ def grasp_metrics(hand_vertices: ArrayLike, hand_faces: ArrayLike, vertex_parts:
     object_vertices : (n, 3) metres, same frame
     object_faces : (m, 3) int
     depth_samples : hand surface samples added to the vertices for the depth
+    object_solid : the object mesh prepared once (:class:`model.metrics.solid.Solid` of the
+        same vertices and faces) when many hands are measured against one object
     """
     from model.metrics.contact import contact_report
     from model.metrics.intersection import intersection_volume_cm3, penetration_depth_cm
 
-    report = contact_report(hand_vertices, hand_faces, vertex_parts, object_vertices, object_faces)
+    solid = object_solid if object_solid is not None else _Solid(object_vertices, object_faces)
+    report = contact_report(hand_vertices, hand_faces, vertex_parts, object_vertices, object_faces,
+                            object_solid=solid)
     depth = penetration_depth_cm(hand_vertices, hand_faces, object_vertices, object_faces,
-                                 n_samples=depth_samples)
-    volume = intersection_volume_cm3(hand_vertices, hand_faces, object_vertices, object_faces)
+                                 n_samples=depth_samples, object_solid=solid)
+    volume = intersection_volume_cm3(hand_vertices, hand_faces, object_vertices, object_faces,
+                                     object_solid=solid)
     return GraspMetrics(in_contact=report.in_contact,
                         per_finger={k: bool(report.per_part.get(k, False)) for k in PART_NAMES},
                         fingers_in_contact=report.fingers_in_contact,
@@ -161,9 +167,10 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
         obj_seed = seed + 1000 * i
         cloud, _, _ = sample_surface(obj.vertices, obj.faces, CLOUD_POINTS, obj_seed)
         centre = cloud.mean(0)
+        solid = _Solid(obj.vertices, obj.faces)
         for params in obj.gt_params:
             hv, hj = _hand_from_params(hand, params)
-            m = grasp_metrics(hv, faces, parts, obj.vertices, obj.faces)
+            m = grasp_metrics(hv, faces, parts, obj.vertices, obj.faces, object_solid=solid)
             cols["GT"].add(m, hj, centre, _simulate(hv, faces, obj) if simulate else None)
         if baseline is not None:
             for k in range(samples_per_object):
@@ -171,7 +178,7 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
                 hv, hj = sample_baseline(baseline, hand, cloud, generator.num_object_points,
                                          obj_seed + k)
                 cols["Baseline"].seconds.append(time.perf_counter() - t)
-                m = grasp_metrics(hv, faces, parts, obj.vertices, obj.faces)
+                m = grasp_metrics(hv, faces, parts, obj.vertices, obj.faces, object_solid=solid)
                 cols["Baseline"].add(m, hj, centre, _simulate(hv, faces, obj) if simulate else None)
         run = generator.run(cloud, samples_per_object, obj_seed, refine=True,
                             object_mesh=(obj.vertices, obj.faces))

@@ -73,19 +73,23 @@ class _BranchEvaluator:
                 self.skip_xyz = ws[:, hidden + d:].T.contiguous()
                 self.skip_const = (z @ ws[:, hidden:hidden + d].T
                                    + self.weights[self.skip][1].float())
+                self.both_xyz = torch.cat([self.first_xyz, self.skip_xyz], dim=1).contiguous()
 
     def __call__(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None."""
         feats = self.encode(points.float())
-        x = torch.relu(feats @ self.first_xyz + self.first_const)
+        width = self.first_xyz.shape[1]
+        # Both fp32 matmuls of the point features (first layer and skip layer) in one.
+        xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
+        x = torch.relu_(xyz[:, :width] + self.first_const)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             for i in range(1, len(self.weights)):
                 w, b = self.weights[i]
                 if i == self.skip:
                     pre = torch.nn.functional.linear(x, self.skip_hidden)
-                    x = torch.relu(pre.float() + feats @ self.skip_xyz + self.skip_const)
+                    x = torch.relu_(pre.float() + xyz[:, width:] + self.skip_const)
                 else:
-                    x = torch.relu(torch.nn.functional.linear(x, w, b))
+                    x = torch.nn.functional.linear(x, w, b).relu_()
             sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x).float())
             parts = None if self.branch.part_head is None else self.branch.part_head(x).float()
         return sdf, parts
@@ -297,8 +301,24 @@ def extract_hand_mesh(field: LatentField, bounds: tuple[NDArray[np.float64], NDA
                         lipschitz=lipschitz, first_stage_resolution=first_stage_resolution)
 
 
-def vertex_parts(field: LatentField, vertices_gf: NDArray[np.floating]) -> NDArray[np.int64]:
-    """Part label (0 palm .. 5 little) of each mesh vertex from the part head, (V,) int64."""
-    if len(vertices_gf) == 0:
+def vertex_parts(field: LatentField, vertices_gf: NDArray[np.floating],
+                 max_queries: int | None = None) -> NDArray[np.int64]:
+    """Part label (0 palm .. 5 little) of each mesh vertex from the part head, (V,) int64.
+
+    ``max_queries``: query the part head at an evenly strided subset of at most this many
+    vertices and give every other vertex the label of its nearest queried one (a 128³ hand
+    mesh has 35–45k vertices, ~1.5 mm apart; a 8k subset is ~3 mm apart, well inside a
+    part). ``None`` queries every vertex.
+    """
+    v = np.asarray(vertices_gf, np.float32)
+    if len(v) == 0:
         return np.zeros(0, np.int64)
-    return field.evaluate(vertices_gf).part_logits.argmax(axis=1).astype(np.int64)
+    if max_queries is None or len(v) <= max_queries:
+        return field.evaluate(v).part_logits.argmax(axis=1).astype(np.int64)
+    from scipy.spatial import cKDTree
+
+    stride = -(-len(v) // int(max_queries))
+    subset = v[::stride]
+    labels = field.evaluate(subset).part_logits.argmax(axis=1).astype(np.int64)
+    _, nearest = cKDTree(subset).query(v, workers=max(1, torch.get_num_threads()))
+    return labels[nearest]

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from model.geometry.frames import GF_SCALE
 from model.hand import HandModel, load_hand_model
+from model.metrics.solid import Solid
 from model.pipeline.field import (
     LatentField,
     extract_hand_mesh,
@@ -59,10 +60,19 @@ class GeneratorConfig:
         centre is within ``palm_reach_m`` (metres) of the object cloud (see draw_latent)
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
-    lipschitz : assumed gradient bound of the hand SDF for adaptive meshing
+    lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
+        the very mesh of 1.0 (same vertices, same Chamfer to the dense mesh) on six test
+        objects of the bundled checkpoint with 30 % fewer queries (the field is tanh-clamped,
+        its gradient is well under 1 away from the surface)
     fit, refine : stage settings; ``frame_fit`` replaces ``fit`` for hand-frame fields,
-        whose latent gives the wrist frame to start from
+        whose latent gives the wrist frame to start from (one start: mean fit error
+        4.26 mm against 4.23 mm with two, in 77 % of the time, six test objects; fewer
+        steps than 15 + 120 miss the 0.3 cm round trip of a known hand)
+    part_queries : part-head queries per GF hand mesh (the other vertices take their
+        nearest queried vertex's label); None queries every vertex
     metrics : compute per-grasp metrics
+    metrics_before_refine : also measure the fitted hand before refinement (evaluation's
+        GF column; the service turns it off to halve the metrics' cost)
     """
 
     resolution: int = 128
@@ -73,12 +83,14 @@ class GeneratorConfig:
     palm_reach_m: float = 0.05
     bf16: bool = True
     chunk_size: int = 4096
-    lipschitz: float = 1.0
+    lipschitz: float = 0.25
     fit: FitConfig = field(default_factory=FitConfig)
     frame_fit: FitConfig = field(default_factory=lambda: FitConfig(
-        num_inits=2, rigid_steps=15, full_steps=120, perturb_deg=20.0))
+        num_inits=1, rigid_steps=15, full_steps=120, perturb_deg=20.0))
     refine: RefineConfig = field(default_factory=RefineConfig)
     metrics: bool = True
+    metrics_before_refine: bool = True
+    part_queries: int | None = 8000
 
 
 @dataclass
@@ -231,7 +243,7 @@ class Generator:
                                  initial_resolution=cfg.initial_resolution,
                                  lipschitz=cfg.lipschitz,
                                  first_stage_resolution=cfg.first_stage_resolution)
-        parts = vertex_parts(lf, mesh.vertices)
+        parts = vertex_parts(lf, mesh.vertices, cfg.part_queries)
         gf_frame = latent_hand_frame(self.net, latent)
         frame = None if gf_frame is None else (gf_frame[0].double().numpy(),
                                                gf_frame[1].double().numpy() / GF_SCALE)
@@ -345,6 +357,7 @@ class Generator:
                 joints = torch.cat([o.joints for o in outs])
                 timings["refine"] = time.perf_counter() - t
             t = time.perf_counter()
+            solid = None
             if self.config.metrics:
                 if object_mesh is not None:
                     obj_v = np.asarray(object_mesh[0], np.float64) - centre
@@ -352,17 +365,20 @@ class Generator:
                 else:
                     obj_sdf = obj_sdf or self.object_sdf(centred, object_latent)
                     obj_v, obj_f = obj_sdf.surface_mesh()
+                if len(obj_f):
+                    solid = Solid(obj_v, obj_f)  # one AABB tree for every grasp's metrics
             for i, d in enumerate(decoded):
                 hand_v = vertices[i].numpy().astype(np.float64)
                 metrics = before = None
-                if self.config.metrics and len(obj_f):
+                if solid is not None:
                     metrics = grasp_metrics(hand_v, self.hand.faces, self.hand.vertex_parts,
-                                            obj_v, obj_f)
-                    if refine:
-                        before = grasp_metrics(fit_vertices[i].numpy(), self.hand.faces,
-                                               self.hand.vertex_parts, obj_v, obj_f)
-                    else:
+                                            obj_v, obj_f, object_solid=solid)
+                    if not refine:
                         before = metrics
+                    elif self.config.metrics_before_refine:
+                        before = grasp_metrics(fit_vertices[i].numpy(), self.hand.faces,
+                                               self.hand.vertex_parts, obj_v, obj_f,
+                                               object_solid=solid)
                 grasps.append(self._to_caller(d, params_list[i], hand_v, joints[i].numpy(),
                                               fit_errors[i], centre, metrics, before))
             timings["metrics"] = time.perf_counter() - t

@@ -100,7 +100,8 @@ class CloudSDF:
 
     def _signed_distance(self, tree: object, x: NDArray[np.float64], k: int = 4
                          ) -> NDArray[np.float64]:
-        dist, idx = tree.query(x, k=k)  # type: ignore[attr-defined]
+        # As many query threads as torch uses (the caller's thread budget).
+        dist, idx = tree.query(x, k=k, workers=max(1, torch.get_num_threads()))  # type: ignore[attr-defined]
         side = np.einsum("nkd,nkd->nk", x[:, None, :] - self.points[idx], self.normals[idx])
         sign = np.where(np.sign(side).sum(1) < 0, -1.0, 1.0)
         return sign * dist[:, 0]

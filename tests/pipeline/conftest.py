@@ -8,12 +8,16 @@ object SDF, for random hand latents (so every latent decodes roughly the same gr
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-import trimesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from pipeline_scenes import SPHERE_RADIUS, sphere_mesh
 
 from model.checkpoint import save_checkpoint
 from model.config import load_config
@@ -25,7 +29,6 @@ from model.nets import build_model
 
 torch.set_num_threads(1)
 
-SPHERE_RADIUS = 0.04
 TINY_GF = """\
 inherit_from: default.yaml
 model:
@@ -61,11 +64,6 @@ def scene_params() -> dict[str, np.ndarray]:
         - np.array([0, 0, palm[:, 2].min()])
     return {"global_orient": orient[0], "hand_pose": pose[0],
             "betas": np.zeros(10, np.float32), "transl": transl.astype(np.float32)}
-
-
-def sphere_mesh() -> tuple[np.ndarray, np.ndarray]:
-    s = trimesh.creation.icosphere(subdivisions=3, radius=SPHERE_RADIUS)
-    return np.asarray(s.vertices), np.asarray(s.faces)
 
 
 def _train_tiny_field(net: torch.nn.Module, steps: int = 500) -> None:

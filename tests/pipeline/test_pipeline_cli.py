@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from conftest import sphere_mesh
+from pipeline_scenes import sphere_mesh
 from typer.testing import CliRunner
 
 from training.cli import app

@@ -59,7 +59,7 @@ def test_fit_round_trip_joint_error_below_3mm() -> None:
 
 
 def test_fit_from_known_wrist_frames_with_the_generators_frame_settings() -> None:
-    """Starting at a (slightly wrong) wrist frame, 2 inits, fewer steps: still <= 0.3 cm."""
+    """Starting at a (slightly wrong) wrist frame, one init, fewer steps: still <= 0.3 cm."""
     from model.geometry.transforms import axis_angle_to_matrix
     from model.pipeline.generator import GeneratorConfig
 

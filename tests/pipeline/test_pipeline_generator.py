@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import sphere_mesh
+from pipeline_scenes import sphere_mesh
 
 from model.pipeline.field import LatentField, extract_hand_mesh, meshing_bounds
 from model.pipeline.generator import Generator, GeneratorConfig

@@ -11,9 +11,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from service_doubles import HandPlacingDouble, write_checkpoint
+from service_doubles import double_factory, make_settings, write_checkpoint
 
-from service.core.config import Settings
 from service.main import create_app
 
 _HERE = Path(__file__).resolve().parent
@@ -33,25 +32,6 @@ def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     write_checkpoint(directory / "a.safetensors", "alpha", {"contact_ratio_pct": 88.0})
     write_checkpoint(directory / "b.safetensors", "beta")
     return directory
-
-
-def make_settings(model_dir: Path, **overrides: Any) -> Settings:
-    values: dict[str, Any] = {"model_dir": model_dir, "workers": 1, "torch_threads": 1,
-                              "queue": 8, "max_points": 3000, "timeout_s": 30.0}
-    values.update(overrides)
-    return Settings(**values)
-
-
-def double_factory(**kwargs: Any) -> Callable[[Path, Path | None, int], HandPlacingDouble]:
-    doubles: list[HandPlacingDouble] = []
-
-    def factory(path: Path, hand: Path | None, threads: int) -> HandPlacingDouble:
-        double = HandPlacingDouble(path, hand, threads, **kwargs)
-        doubles.append(double)
-        return double
-
-    factory.doubles = doubles  # type: ignore[attr-defined]
-    return factory
 
 
 @pytest.fixture

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from scipy.spatial import cKDTree
 from model.checkpoint import read_metadata
 from model.hand import PART_NAMES, load_hand_model
 from model.pipeline.results import FittedHand, GenerationResult, Grasp, GraspMetrics, HandParams
+from service.core.config import Settings
 
 _HAND = load_hand_model()
 _LOCK = threading.Lock()
@@ -136,3 +138,22 @@ def box_points(size_m: float = 0.08, n: int = 2000, seed: int = 0) -> np.ndarray
     axis = rng.integers(0, 3, size=n)
     points[np.arange(n), axis] = np.sign(points[np.arange(n), axis]) * 0.5
     return points * size_m + np.array([0.1, -0.2, 0.3])
+
+
+def make_settings(model_dir: Path, **overrides: Any) -> Settings:
+    values: dict[str, Any] = {"model_dir": model_dir, "workers": 1, "torch_threads": 1,
+                              "queue": 8, "max_points": 3000, "timeout_s": 30.0}
+    values.update(overrides)
+    return Settings(**values)
+
+
+def double_factory(**kwargs: Any) -> Callable[[Path, Path | None, int], HandPlacingDouble]:
+    doubles: list[HandPlacingDouble] = []
+
+    def factory(path: Path, hand: Path | None, threads: int) -> HandPlacingDouble:
+        double = HandPlacingDouble(path, hand, threads, **kwargs)
+        doubles.append(double)
+        return double
+
+    factory.doubles = doubles  # type: ignore[attr-defined]
+    return factory

@@ -8,8 +8,7 @@ import threading
 from pathlib import Path
 
 import httpx
-from conftest import double_factory, make_settings
-from service_doubles import box_points
+from service_doubles import box_points, double_factory, make_settings
 
 from service.main import create_app
 

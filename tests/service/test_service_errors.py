@@ -12,8 +12,7 @@ import httpx
 import numpy as np
 import pytest
 import trimesh
-from conftest import double_factory, make_settings
-from service_doubles import box_points, write_checkpoint
+from service_doubles import box_points, double_factory, make_settings, write_checkpoint
 
 from service.main import create_app
 
