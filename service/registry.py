@@ -49,7 +49,7 @@ def default_generator_factory(path: Path, hand_model_path: Path | None,
     """
     from model.checkpoint import read_metadata
     from model.hand import load_hand_model
-    from model.pipeline.generator import Generator
+    from model.pipeline.generator import Generator, GeneratorConfig
     from model.pipeline.reconstruct import is_image_checkpoint
 
     hand = load_hand_model(hand_model_path) if hand_model_path is not None else None
@@ -57,7 +57,10 @@ def default_generator_factory(path: Path, hand_model_path: Path | None,
         from model.pipeline.reconstruct import Reconstructor
 
         return Reconstructor.from_checkpoint(path, hand=hand)  # type: ignore[return-value]
-    return Generator.from_checkpoint(path, hand=hand)
+    # The pre-refinement metrics double the metrics' cost of a request; the service reports
+    # the metrics of the hand it returns (``graspfield eval`` measures before and after).
+    return Generator.from_checkpoint(path, hand=hand,
+                                     config=GeneratorConfig(metrics_before_refine=False))
 
 
 @dataclass

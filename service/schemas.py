@@ -140,8 +140,11 @@ class GraspOut(BaseModel):
     seed: int = Field(description="Reproduces this grasp alone.")
     gf_hand: GFHandMesh
     hand: FittedHandOut
-    metrics: MetricsOut | None = None
-    metrics_before_refine: MetricsOut | None = None
+    metrics: MetricsOut | None = Field(None, description="The returned hand vs the object.")
+    metrics_before_refine: MetricsOut | None = Field(
+        None, description="The fitted hand before refinement: equal to `metrics` when "
+                          "refine=false, else null (the server skips them to halve the "
+                          "metrics' cost; `graspfield eval` reports before and after).")
 
 
 class ObjectOut(BaseModel):

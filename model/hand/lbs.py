@@ -8,9 +8,22 @@ along the kinematic tree, then linear blend skinning.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import torch
 
 from model.geometry.transforms import axis_angle_to_matrix
+
+
+@lru_cache(maxsize=8)
+def _depth_levels(parents: tuple[int, ...]) -> list[tuple[list[int], list[int]]]:
+    """Joints grouped by depth below the root: [(joints, their parents), ...], top down."""
+    depth = [0] * len(parents)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    return [([j for j in range(len(parents)) if depth[j] == d],
+             [parents[j] for j in range(len(parents)) if depth[j] == d])
+            for d in range(1, max(depth, default=0) + 1)]
 
 
 def batch_rigid_transform(
@@ -36,10 +49,11 @@ def batch_rigid_transform(
     local[..., :3, :3] = rot_mats
     local[..., :3, 3] = rel_joints
     local[..., 3, 3] = 1.0
-    chain = [local[:, 0]]
-    for j in range(1, n_joints):
-        chain.append(chain[int(parents[j])] @ local[:, j])
-    world = torch.stack(chain, dim=1)
+    # One batched product per depth of the tree (MANO: 3 below the root) instead of one
+    # per joint: the per-step cost of the fit and refinement loops is mostly op overhead.
+    world = local.clone()
+    for members, their_parents in _depth_levels(tuple(int(p) for p in parents.tolist())):
+        world[:, members] = world[:, their_parents] @ local[:, members]
     posed_joints = world[..., :3, 3]
     # Remove the rest joint location so the transform applies to rest-pose points.
     offset = torch.einsum("bjik,bjk->bji", world[..., :3, :3], joints)
