@@ -176,7 +176,14 @@ class Trainer:
     def _make_optimizer(self, tcfg: Mapping[str, Any]) -> torch.optim.Optimizer:
         decoder_params, other = [], []
         for name, p in self.net.named_parameters():
-            (decoder_params if name.startswith(("decoder.", "mlp.", "head.")) else other).append(p)
+            # Never decay a weight-norm direction (w = g v / |v|): the loss gradient is
+            # orthogonal to v, so under Adam the decay shrinks |v| ~lr per step unopposed;
+            # measured: rows at |v| ~ 1e-11..1e-15 after 1,000 steps, then 0/0 under bf16
+            # and every step non-finite (both CPU frame runs died that way, ~1,400-1,800).
+            # The magnitude g carries the weight's scale and is decayed instead.
+            direction = name.endswith(("parametrizations.weight.original1", "weight_v"))
+            decayed = name.startswith(("decoder.", "mlp.", "head.")) and not direction
+            (decoder_params if decayed else other).append(p)
         groups = [
             {"params": other, "weight_decay": 0.0},
             {"params": decoder_params, "weight_decay": float(tcfg.get("decoder_weight_decay", 0))},
