@@ -56,8 +56,10 @@ class GeneratorConfig:
     first_stage_resolution : grid points per axis of the adaptive first stage, which only
         finds the hand's cube (None: ``resolution``, as the paper); see ``extract_mesh``
     mode : "adaptive" (ours) or "dense" (the paper's two 128³ grids)
-    frame_tries, palm_reach_m : hand-frame fields: prior draws per grasp until the palm
-        centre is within ``palm_reach_m`` (metres) of the object cloud (see draw_latent)
+    frame_tries, palm_reach_m, frame_max_depth_m : hand-frame fields: prior draws per
+        grasp until the palm centre is within ``palm_reach_m`` (metres) of the object cloud
+        and the mean-pose hand in the frame sinks at most ``frame_max_depth_m`` into the
+        object's cloud SDF (see draw_latent)
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
@@ -79,8 +81,9 @@ class GeneratorConfig:
     initial_resolution: int = 32
     first_stage_resolution: int | None = 64
     mode: str = "adaptive"
-    frame_tries: int = 4
+    frame_tries: int = 8
     palm_reach_m: float = 0.05
+    frame_max_depth_m: float = 0.01
     bf16: bool = True
     chunk_size: int = 4096
     lipschitz: float = 0.25
@@ -195,23 +198,31 @@ class Generator:
 
     def _palm_local_gf(self) -> torch.Tensor:
         """Palm centre of the mean-pose hand in its wrist frame, GF units (cached)."""
-        if not hasattr(self, "_palm_local"):
+        self._mean_hand_local_gf()
+        return self._palm_local
+
+    def _mean_hand_local_gf(self) -> torch.Tensor:
+        """Every 4th vertex of the mean-pose hand in its wrist frame, (V/4, 3) GF units."""
+        if not hasattr(self, "_hand_local"):
             with torch.no_grad():
                 rest = self.hand(hand_pose=self.hand.hands_mean.detach().reshape(1, 45).float())
             palm = torch.as_tensor(np.asarray(self.hand.vertex_parts) == 0)
-            centre = rest.vertices[0][palm].mean(0) - rest.joints16[0, 0]
-            self._palm_local = (centre * GF_SCALE).float()
-        return self._palm_local
+            local = (rest.vertices[0] - rest.joints16[0, 0]).detach()
+            self._palm_local = (local[palm].mean(0) * GF_SCALE).float()
+            self._hand_local = (local[::4] * GF_SCALE).float()
+        return self._hand_local
 
     def draw_latent(self, object_code: torch.Tensor, centred_points: NDArray[np.float64],
-                    seed: int) -> torch.Tensor:
+                    seed: int, object_sdf: CloudSDF | None = None) -> torch.Tensor:
         """One decoder latent for grasp seed ``seed``, (1, latent_dim).
 
         Hand-frame fields: up to ``config.frame_tries`` prior draws (seeds ``seed``,
         ``seed + 1_000_003``, ...); the first whose palm centre lies within
-        ``config.palm_reach_m`` of the object cloud is kept, else the closest — a bounded,
-        deterministic rejection of frames the prior put away from the object. Other fields
-        (and ``frame_tries = 1``): the prior draw of ``seed``.
+        ``config.palm_reach_m`` of the object cloud — and, given ``object_sdf``, whose
+        mean-pose hand placed in the frame sinks at most ``config.frame_max_depth_m`` into
+        the object — is kept. Else the in-reach draw that sinks least, else the closest: a
+        bounded, deterministic rejection of frames the prior put away from or through the
+        object. Other fields (and ``frame_tries = 1``): the prior draw of ``seed``.
         """
         decoder = getattr(self.net, "decoder", None)
         tries = max(1, int(self.config.frame_tries))
@@ -220,15 +231,23 @@ class Generator:
         from scipy.spatial import cKDTree
 
         tree = cKDTree(centred_points)
-        best, best_d = None, np.inf
+        best, best_key = None, (np.inf, np.inf)
         for t in range(tries):
             latent = self.net.sample_latent(object_code, 1, seed + 1_000_003 * t)
             rot, wrist = latent_hand_frame(self.net, latent)  # type: ignore[misc]
             palm = (rot @ self._palm_local_gf() + wrist).double().numpy() / GF_SCALE
             d = float(tree.query(palm)[0])
-            if d < best_d:
-                best, best_d = latent, d
-            if d <= self.config.palm_reach_m:
+            depth = 0.0
+            if object_sdf is not None:
+                template = (self._mean_hand_local_gf() @ rot.T + wrist) / GF_SCALE
+                with torch.no_grad():
+                    depth = max(0.0, -float(object_sdf(template[None].float()).min()))
+            reach = d <= self.config.palm_reach_m
+            # Sort key: in reach first, then least sunk (in reach) or closest (out of reach).
+            key = (0.0, depth) if reach else (1.0, d)
+            if key < best_key:
+                best, best_key = latent, key
+            if reach and depth <= self.config.frame_max_depth_m:
                 break
         assert best is not None
         return best
@@ -300,7 +319,15 @@ class Generator:
         centre, centred, enc = self.prepare_object(object_points, seed)
         with torch.no_grad():
             code = self.net.encode_object(enc)
-            latents = torch.cat([self.draw_latent(code, centred, seed + k)
+            # The object's own latent: the first prior draw of ``seed`` with the hand code
+            # zeroed, so the object SDF does not depend on which grasps were drawn.
+            object_latent = self.net.sample_latent(code, 1, seed)[0].clone()
+            object_latent[: int(self.net.hand_latent_dim)] = 0.0
+        obj_sdf = None
+        if getattr(self.net, "has_frame", False) and self.config.frame_tries > 1:
+            obj_sdf = self.object_sdf(centred, object_latent)  # also the refinement's
+        with torch.no_grad():
+            latents = torch.cat([self.draw_latent(code, centred, seed + k, obj_sdf)
                                  for k in range(num_grasps)])
         timings["encode"] = time.perf_counter() - t0
 
@@ -340,14 +367,9 @@ class Generator:
             joints = torch.cat([f.joints for f in fits])
             unrefined = fit_vertices.numpy().astype(np.float64) + centre
             unrefined_joints = joints.numpy().astype(np.float64) + centre
-            obj_sdf = None
-            # The object's own latent: the prior mean hand code with the object code, so the
-            # object SDF does not depend on which grasps were drawn.
-            object_latent = latents[0].clone()
-            object_latent[: int(self.net.hand_latent_dim)] = 0.0
             if refine:
                 t = time.perf_counter()
-                obj_sdf = self.object_sdf(centred, object_latent)
+                obj_sdf = obj_sdf or self.object_sdf(centred, object_latent)
                 params_list = [refine_hands(self.hand, p, obj_sdf, self.config.refine)[0]
                                for p in params_list]
                 with torch.no_grad():
