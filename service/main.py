@@ -9,6 +9,7 @@ requests; ``/readyz`` answers 200 only when all of them loaded. Run it with
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -62,6 +63,12 @@ def create_app(settings: Settings | None = None,
         state.pool.start()
         await asyncio.to_thread(state.registry.load, factory, settings.hand_model,
                                 settings.threads_per_worker)
+        # Everything loaded so far (torch, the models) lives as long as the process: move it
+        # out of the cyclic collector's reach, so that a request's full collections do not
+        # traverse it. Measured: building one grasp's JSON (a 40k-vertex GF mesh) took
+        # 0.3-0.7 s, nearly all of it in collections, and 0.03 s after the freeze.
+        gc.collect()
+        gc.freeze()
         reasons = state.not_ready_reasons()
         if reasons:
             log.error("not ready: %s", "; ".join(reasons))

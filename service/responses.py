@@ -36,6 +36,16 @@ def _length(x: np.ndarray, units: str) -> list[Any]:
     return np.asarray(from_metres(np.asarray(x, dtype=np.float64), units)).tolist()
 
 
+# Mesh vertices are rounded to 1 µm: shortest float reprs halve the JSON (a 128³ GF hand
+# mesh has ~40k vertices), far below any mesh's accuracy.
+_MICROMETRE_DECIMALS = {"m": 6, "cm": 4, "mm": 3}
+
+
+def _vertices(x: np.ndarray, units: str) -> list[Any]:
+    values = from_metres(np.asarray(x, dtype=np.float64), units)
+    return np.round(values, _MICROMETRE_DECIMALS.get(units, 6)).tolist()
+
+
 def _metrics(metrics: GraspMetrics | None) -> MetricsOut | None:
     return None if metrics is None else MetricsOut(**metrics.as_dict())
 
@@ -56,18 +66,22 @@ def grasp_out(index: int, grasp: Grasp, units: str) -> GraspOut:
     params = hand.params
     joints = from_metres(np.asarray(hand.joints, dtype=np.float64), units)
     fit_error = float(from_metres(float(hand.fit_error_m), units))
+    # The mesh models are built without validation (``model_construct``): their arrays come
+    # from the pipeline, not from a client, and validating ~40k-vertex nested lists cost
+    # more than the rest of the response.
     return GraspOut(
         index=index,
         seed=int(grasp.seed),
-        gf_hand=GFHandMesh(vertices=_length(grasp.gf_hand_vertices, units),
-                           faces=np.asarray(grasp.gf_hand_faces, dtype=np.int64).tolist(),
-                           part_labels=np.asarray(grasp.gf_hand_parts, dtype=np.int64).tolist()),
-        hand=FittedHandOut(
-            global_orient=np.asarray(params.global_orient, dtype=float).tolist(),
+        gf_hand=GFHandMesh.model_construct(
+            vertices=_vertices(grasp.gf_hand_vertices, units),
+            faces=np.asarray(grasp.gf_hand_faces, dtype=np.int64).tolist(),
+            part_labels=np.asarray(grasp.gf_hand_parts, dtype=np.int64).tolist()),
+        hand=FittedHandOut.model_construct(
+            global_orient=np.asarray(params.global_orient, dtype=float).ravel().tolist(),
             hand_pose=np.asarray(params.hand_pose, dtype=float).ravel().tolist(),
             betas=np.asarray(params.betas, dtype=float).ravel().tolist(),
-            transl=_length(params.transl, units),
-            vertices=_length(hand.vertices, units),
+            transl=np.asarray(_length(params.transl, units), dtype=float).ravel().tolist(),
+            vertices=_vertices(hand.vertices, units),
             faces=np.asarray(hand.faces, dtype=np.int64).tolist(),
             joints=[Joint(name=name, position=position.tolist())
                     for name, position in zip(KEYPOINT_NAMES, joints, strict=True)],

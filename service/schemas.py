@@ -96,7 +96,7 @@ class Readiness(BaseModel):
 
 
 class Mesh(BaseModel):
-    vertices: list[Vec3]
+    vertices: list[Vec3] = Field(description="In `units`; generated meshes rounded to 1 µm.")
     faces: list[list[int]]
 
 
