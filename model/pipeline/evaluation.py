@@ -33,6 +33,7 @@ ROWS = ("contact ratio %", "intersection volume cm3", "intersection depth cm",
         "simulation displacement cm", "diversity entropy", "diversity cluster size cm",
         "time per grasp s")
 CLOUD_POINTS = 3000
+DIVERSITY_CLUSTERS = 20  # HALO's k-means k (at most a quarter of the grasps measured)
 
 
 def grasp_metrics(hand_vertices: ArrayLike, hand_faces: ArrayLike, vertex_parts: ArrayLike,
@@ -111,7 +112,10 @@ class _Column:
                 if self.simulation else None),
             "time per grasp s": float(np.mean(self.seconds)) if self.seconds else None,
         }
-        clusters = min(20, n)
+        # HALO's 20 clusters, fewer for small samples: with k = n every cluster is a
+        # singleton (size 0, entropy log n whatever the grasps); k = n/4 leaves ~4 per cluster.
+        clusters = min(DIVERSITY_CLUSTERS, n // 4)
+        out["diversity clusters"] = clusters
         if clusters >= 2:
             div = grasp_diversity(np.stack(self.keypoints), n_clusters=clusters, seed=seed)
             out["diversity entropy"] = float(div.entropy)
@@ -286,6 +290,9 @@ def markdown_table(report: dict[str, Any], paper: bool = True) -> str:
         lines.append(f"| {row} | " + " | ".join(_cell(report["table"][c].get(row)) for c in cols)
                      + " |")
     lines.append("| grasps | " + " | ".join(str(report["table"][c].get("count", 0)) for c in cols)
+                 + " |")
+    lines.append("| diversity k-means k | "
+                 + " | ".join(str(report["table"][c].get("diversity clusters", "–")) for c in cols)
                  + " |")
     if paper:
         lines += ["", "Paper (ObMan test objects): Baseline 66.89 % / 14.46 cm³ / 0.94 cm / "
