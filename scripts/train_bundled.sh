@@ -6,18 +6,16 @@ DATA=${DATA:-/work/data/small}
 RUNS=${RUNS:-runs}
 # 1. dataset (2 workers, ~32 min on 2 cores)
 graspfield data build --preset small --out "$DATA" --workers 2
-# 2. hand-frame grasping field gf-grasp-v1 (v1.1; docs/MODEL_CARD.md). The preset's schedule is
-#    2,200 steps; the bundled weights are its step-1,000 state (the full run diverged at ~1,770
-#    before the trainer skipped non-finite steps), ~30 min on 1 thread; then the ex-post
-#    sampling prior (temperature 0.7), 42 s.
-graspfield train --config gf-grasp-cpu-frame --data "$DATA" --out "$RUNS/gf-grasp-v2f" --bf16 --threads 1 \
-  --stop-at 1000
-graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v2f/last.safetensors" --data "$DATA" \
-  --out "$RUNS/gf-grasp-v2f/final.safetensors" --passes 2 --temperature 0.7 --threads 2
+# 2. hand-frame grasping field gf-grasp-v1 (v1.2; docs/MODEL_CARD.md): the full 3,000-step
+#    schedule of gf-grasp-cpu-frame2 (grad clip 1, no weight decay on weight-norm directions),
+#    ~55 min on 1 thread; then the ex-post sampling prior (temperature 0.7), ~1 min.
+graspfield train --config gf-grasp-cpu-frame2 --data "$DATA" --out "$RUNS/gf-grasp-v3f" --bf16 --threads 1
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v3f/last.safetensors" --data "$DATA" \
+  --out "$RUNS/gf-grasp-v3f/final.safetensors" --passes 2 --temperature 0.7 --threads 2
 # 3. the paper's baseline (parameter regression), 9 min
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
   --steps 600 --set losses.kl.weight=1e-4
-cp "$RUNS/gf-grasp-v2f/final.safetensors" model/checkpoints/gf-grasp-v1.safetensors
+cp "$RUNS/gf-grasp-v3f/final.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (GF+L: one decoder, interpenetration + contact

@@ -35,6 +35,7 @@ from PIL import Image
 from model.geometry.frames import GF_SCALE
 from model.geometry.meshing import extract_mesh
 from model.hand import HandModel, load_hand_model
+from model.metrics.solid import Solid
 from model.pipeline.field import LatentField, vertex_parts
 from model.pipeline.fitting import FitConfig
 from model.pipeline.fitting import fit_hand as fit_hand_model
@@ -272,10 +273,13 @@ class Reconstructor:
         metrics = fitted_metrics = None
         if cfg.metrics and len(obj_f) and len(hand_v) >= MIN_HAND_VERTICES:
             t = time.perf_counter()
-            metrics = grasp_metrics(hand_v, hand_mesh.faces, parts, obj_v, obj_f)
+            solid = Solid(obj_v, obj_f)  # one AABB tree for both hands' metrics
+            metrics = grasp_metrics(hand_v, hand_mesh.faces, parts, obj_v, obj_f,
+                                    object_solid=solid)
             if fitted is not None:
                 fitted_metrics = grasp_metrics(fitted.vertices, fitted.faces,
-                                               self.hand.vertex_parts, obj_v, obj_f)
+                                               self.hand.vertex_parts, obj_v, obj_f,
+                                               object_solid=solid)
             timings["metrics"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t0
         info = self.info
