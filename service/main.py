@@ -8,7 +8,6 @@ requests; ``/readyz`` answers 200 only when all of them loaded. Run it with
 
 from __future__ import annotations
 
-import asyncio
 import gc
 import logging
 from collections.abc import AsyncIterator
@@ -61,8 +60,8 @@ def create_app(settings: Settings | None = None,
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         state.pool.start()
-        await asyncio.to_thread(state.registry.load, factory, settings.hand_model,
-                                settings.threads_per_worker)
+        await state.pool.run_setup(state.registry.load, factory, settings.hand_model,
+                                   settings.threads_per_worker)
         # Everything loaded so far (torch, the models) lives as long as the process: move it
         # out of the cyclic collector's reach, so that a request's full collections do not
         # traverse it. Measured: building one grasp's JSON (a 40k-vertex GF mesh) took

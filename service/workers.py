@@ -115,6 +115,19 @@ class WorkerPool:
         # Threads start lazily; start them all now so /readyz means "workers up".
         list(self._executor.map(_noop, range(self.workers)))
 
+    async def run_setup(self, fn: Callable[..., T], *args: Any) -> T:
+        """Run ``fn(*args)`` on a worker thread, outside the queue (start-up work).
+
+        Loading the models on a worker thread, not a helper thread, keeps torch's OpenMP
+        thread teams to one per worker: with a second team alive (the loader's), the same
+        grasp ran 1.5-1.9x slower on the worker on this 2-core machine (decode 0.55-0.66
+        -> 0.83-1.2 s, fit 0.61-0.67 -> 0.92-1.03 s), and as fast as on the main thread when
+        loading and inference shared one thread.
+        """
+        if self._executor is None:
+            raise RuntimeError("the worker pool is not started")
+        return await asyncio.wrap_future(self._executor.submit(fn, *args))
+
     def shutdown(self) -> None:
         """Cancel waiting jobs and wait for the running ones."""
         if self._executor is not None:
