@@ -45,7 +45,7 @@ __all__ = [
     "signed_distance",
 ]
 
-SignType = Literal["pseudonormal", "winding_number", "fast_winding_number"]
+SignType = Literal["pseudonormal", "winding_number"]
 
 # Queries are processed in chunks so that temporaries stay small (a few MB).
 _CHUNK = 1 << 16
@@ -130,11 +130,9 @@ class MeshSDF:
     vertices : (v, 3) float, metres
     faces : (f, 3) int
         Consistently oriented (outward, counter-clockwise) triangles.
-    sign_type : {"pseudonormal", "winding_number", "fast_winding_number"}
+    sign_type : {"pseudonormal", "winding_number"}
         See the module docstring. Use ``"winding_number"`` for meshes with
-        holes; ``"fast_winding_number"`` (Barill et al. 2018, hierarchical) agrees
-        with it except within a hair of the surface and is ~10x faster on large
-        meshes (2,000 points on a 38k-face mesh: 0.03 s against 0.32 s).
+        holes.
 
     Examples
     --------
@@ -146,9 +144,10 @@ class MeshSDF:
     def __init__(
         self, vertices: np.ndarray, faces: np.ndarray, sign_type: SignType = "pseudonormal"
     ) -> None:
-        if sign_type not in ("pseudonormal", "winding_number", "fast_winding_number"):
-            raise ValueError("sign_type must be 'pseudonormal', 'winding_number' or "
-                             f"'fast_winding_number', got {sign_type!r}")
+        if sign_type not in ("pseudonormal", "winding_number"):
+            raise ValueError(
+                f"sign_type must be 'pseudonormal' or 'winding_number', got {sign_type!r}"
+            )
         self.vertices, self.faces = as_mesh(vertices, faces)
         self.sign_type: SignType = sign_type
         self._tree = igl.AABB()
@@ -251,9 +250,6 @@ class MeshSDF:
             dist = np.sqrt(np.maximum(sq, 0.0))
             if self.sign_type == "pseudonormal":
                 sign = self._pseudonormal_sign(chunk, ids, c)
-            elif self.sign_type == "fast_winding_number":
-                winding = igl.fast_winding_number(self.vertices, self.faces, chunk)
-                sign = np.where(winding > 0.5, -1.0, 1.0)
             else:
                 winding = igl.winding_number(self.vertices, self.faces, chunk)
                 sign = np.where(winding > 0.5, -1.0, 1.0)
