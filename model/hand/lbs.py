@@ -68,9 +68,10 @@ def lbs(
     v_template: torch.Tensor,
     shapedirs: torch.Tensor,
     posedirs: torch.Tensor,
-    j_regressor: torch.Tensor,
+    j_regressor: torch.Tensor | None,
     parents: torch.Tensor,
     weights: torch.Tensor,
+    rest_joints: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Skin a batch of hands.
 
@@ -81,9 +82,12 @@ def lbs(
     v_template : (V, 3) rest vertices, metres
     shapedirs : (V, 3, S) shape blend shapes (metres per unit beta)
     posedirs : (P, V * 3) pose correctives, P = 15 * 9, applied to (R - I) features
-    j_regressor : (J, V) joint regressor
+    j_regressor : (J, V) joint regressor, or None when ``rest_joints`` is given
     parents : (J,) int64
     weights : (V, J) skinning weights
+    rest_joints : (B, J, 3) shaped rest-pose joints, optional. Given, the joints are not
+        regressed from the vertices, so ``v_template`` may be a subset of the mesh
+        (:class:`model.hand.model.HandSubset`).
 
     Returns
     -------
@@ -93,7 +97,12 @@ def lbs(
     """
     batch = betas.shape[0]
     v_shaped = v_template + torch.einsum("bl,vkl->bvk", betas, shapedirs)
-    joints = torch.einsum("jv,bvk->bjk", j_regressor, v_shaped)
+    if rest_joints is not None:
+        joints = rest_joints
+    elif j_regressor is not None:
+        joints = torch.einsum("jv,bvk->bjk", j_regressor, v_shaped)
+    else:
+        raise ValueError("lbs needs j_regressor or rest_joints")
     rot_mats = axis_angle_to_matrix(full_pose.reshape(batch, -1, 3))
     eye = torch.eye(3, dtype=rot_mats.dtype, device=rot_mats.device)
     pose_feature = (rot_mats[:, 1:] - eye).reshape(batch, -1)

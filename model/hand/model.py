@@ -146,10 +146,10 @@ class HandModel(nn.Module):
         """(B, ncomps) PCA coefficients -> (B, 45) axis-angle (without ``hands_mean``)."""
         return coeffs @ self.hands_components[: coeffs.shape[-1]]
 
-    def forward(self, global_orient: torch.Tensor | None = None,
-                hand_pose: torch.Tensor | None = None, betas: torch.Tensor | None = None,
-                transl: torch.Tensor | None = None) -> HandOutput:
-        """Pose, shape and place the hand; see the module docstring for the parameters."""
+    def _inputs(self, global_orient: torch.Tensor | None, hand_pose: torch.Tensor | None,
+                    betas: torch.Tensor | None, transl: torch.Tensor | None
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Validated ``(full_pose (B, 48), betas (B, S), transl (B, 3))`` of a forward call."""
         given = [t for t in (global_orient, hand_pose, betas, transl) if t is not None]
         batch = given[0].shape[0] if given else 1
         dtype, device = self.v_template.dtype, self.v_template.device
@@ -171,17 +171,89 @@ class HandModel(nn.Module):
             pose = pose + self.hands_mean
         betas = _or_zeros(betas, self.shapedirs.shape[-1], "betas")
         transl = _or_zeros(transl, 3, "transl")
-        full_pose = torch.cat([global_orient, pose], dim=1)
+        return torch.cat([global_orient, pose], dim=1), betas, transl
+
+    def forward(self, global_orient: torch.Tensor | None = None,
+                hand_pose: torch.Tensor | None = None, betas: torch.Tensor | None = None,
+                transl: torch.Tensor | None = None) -> HandOutput:
+        """Pose, shape and place the hand; see the module docstring for the parameters."""
+        full_pose, betas, transl = self._inputs(global_orient, hand_pose, betas, transl)
         vertices, joints16, transforms = lbs(betas, full_pose, self.v_template, self.shapedirs,
                                              self.posedirs, self.j_regressor, self.parents,
                                              self.lbs_weights)
-        tips = vertices[:, torch.as_tensor(self.tip_vertex_ids)]
-        joints = torch.cat([joints16, tips], dim=1)[:, list(OPENPOSE_ORDER)]
-        offset = transl[:, None, :]
-        transforms = transforms.clone()
-        transforms[..., :3, 3] = transforms[..., :3, 3] + offset
-        return HandOutput(vertices=vertices + offset, joints=joints + offset,
-                          joints16=joints16 + offset, transforms=transforms, full_pose=full_pose)
+        return _output(vertices, joints16, transforms, full_pose, transl,
+                       torch.as_tensor(self.tip_vertex_ids))
+
+    def subset(self, vertex_ids: np.ndarray) -> HandSubset:
+        """A skinning layer for only ``vertex_ids`` (plus the fingertips); see :class:`HandSubset`."""
+        return HandSubset(self, vertex_ids)
+
+
+def _output(vertices: torch.Tensor, joints16: torch.Tensor, transforms: torch.Tensor,
+            full_pose: torch.Tensor, transl: torch.Tensor, tip_rows: torch.Tensor) -> HandOutput:
+    """Add fingertips and translation to an LBS result."""
+    tips = vertices[:, tip_rows]
+    joints = torch.cat([joints16, tips], dim=1)[:, list(OPENPOSE_ORDER)]
+    offset = transl[:, None, :]
+    transforms = transforms.clone()
+    transforms[..., :3, 3] = transforms[..., :3, 3] + offset
+    return HandOutput(vertices=vertices + offset, joints=joints + offset,
+                      joints16=joints16 + offset, transforms=transforms, full_pose=full_pose)
+
+
+class HandSubset(nn.Module):
+    """Skin only some vertices of a :class:`HandModel`, for optimisation loops.
+
+    Same parameters and joints as the full model (the rest joints come from the
+    joint regressor folded into the template and the shape blend shapes, so
+    they do not need the other vertices); ``vertices`` holds only the rows
+    ``vertex_ids`` (sorted, fingertip vertices added). Skinning cost scales with
+    the number of vertices: an energy that reads a third of the surface runs
+    LBS, its gradient and the SDF lookups at about a third of the cost.
+
+    Attributes
+    ----------
+    vertex_ids : (K,) int64, rows of the full mesh, sorted
+    """
+
+    def __init__(self, hand: HandModel, vertex_ids: np.ndarray) -> None:
+        super().__init__()
+        self.hand = hand
+        ids = np.union1d(np.asarray(vertex_ids, dtype=np.int64), hand.tip_vertex_ids)
+        if ids.size == 0 or ids.min() < 0 or ids.max() >= hand.num_vertices:
+            raise ValueError(f"vertex ids must lie in 0..{hand.num_vertices - 1}")
+        self.vertex_ids = ids
+        sel = torch.as_tensor(ids)
+        n_v = hand.num_vertices
+        self.register_buffer("v_template", hand.v_template[sel])
+        self.register_buffer("shapedirs", hand.shapedirs[sel])
+        p = hand.posedirs.shape[0]
+        self.register_buffer("posedirs", hand.posedirs.reshape(p, n_v, 3)[:, sel].reshape(p, -1))
+        self.register_buffer("lbs_weights", hand.lbs_weights[sel])
+        self.register_buffer("j_template", hand.j_regressor @ hand.v_template)
+        self.register_buffer("j_shapedirs", torch.einsum("jv,vkl->jkl", hand.j_regressor,
+                                                         hand.shapedirs))
+        self.tip_rows = torch.as_tensor(np.searchsorted(ids, hand.tip_vertex_ids))
+
+    def rows(self, full_ids: np.ndarray) -> np.ndarray:
+        """Positions in ``vertices`` of full-mesh vertex ids (each must be in the subset)."""
+        full_ids = np.asarray(full_ids, dtype=np.int64)
+        pos = np.searchsorted(self.vertex_ids, full_ids)
+        if np.any(pos >= len(self.vertex_ids)) or np.any(self.vertex_ids[np.minimum(
+                pos, len(self.vertex_ids) - 1)] != full_ids):
+            raise ValueError("some vertex ids are not in the subset")
+        return pos
+
+    def forward(self, global_orient: torch.Tensor | None = None,
+                hand_pose: torch.Tensor | None = None, betas: torch.Tensor | None = None,
+                transl: torch.Tensor | None = None) -> HandOutput:
+        """As :meth:`HandModel.forward`, with ``vertices`` (B, K, 3) for the subset."""
+        full_pose, betas, transl = self.hand._inputs(global_orient, hand_pose, betas, transl)
+        rest_joints = self.j_template + torch.einsum("bl,jkl->bjk", betas, self.j_shapedirs)
+        vertices, joints16, transforms = lbs(betas, full_pose, self.v_template, self.shapedirs,
+                                             self.posedirs, None, self.hand.parents,
+                                             self.lbs_weights, rest_joints=rest_joints)
+        return _output(vertices, joints16, transforms, full_pose, transl, self.tip_rows)
 
 
 def _parts_from_weights(weights: np.ndarray) -> np.ndarray:

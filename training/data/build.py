@@ -221,6 +221,7 @@ class ObjectWorker:
         from model.metrics.contact import contact_report
         from model.metrics.intersection import intersection_volume_cm3, penetration_depth_cm
         from model.metrics.simulation import ObjectSimulation
+        from model.metrics.solid import Solid
         from training.data.grasps import GRASP_TYPES
         from training.data.objects import make_object
 
@@ -236,6 +237,7 @@ class ObjectWorker:
         sdf_grid = self.synth.object_sdf(ov, of)
         surface = sample_surface(ov, of, 4000, seed=_seed(self.seed, entry.index, 1))[:2]
         obj_sdf = MeshSDF(ov, of)
+        solid = Solid(ov, of)  # one AABB tree for every metric of this object's candidates
         hand = self.hand
         accepted: list[dict[str, np.ndarray]] = []
         max_power = max(1, int(np.floor(p.max_power_share * p.grasps_per_object)))
@@ -267,7 +269,8 @@ class ObjectWorker:
                     # Exact tests, stop at the first failure. Contact first (cheapest);
                     # then the simulation: it rejects about half of what is left, while
                     # depth and volume almost never reject and together cost as much.
-                    rep = contact_report(v, hand.faces, hand.vertex_parts, ov, of)
+                    rep = contact_report(v, hand.faces, hand.vertex_parts, ov, of,
+                                         object_solid=solid)
                     if not rep.in_contact or rep.fingers_in_contact < _min_fingers(p, gtype):
                         continue
                     if world is None:
@@ -275,13 +278,15 @@ class ObjectWorker:
                     sim = world.displacement(v, hand.faces).displacement_cm
                     if sim > p.max_displacement_cm:
                         continue
-                    depth = penetration_depth_cm(v, hand.faces, ov, of)
+                    depth = penetration_depth_cm(v, hand.faces, ov, of, object_solid=solid)
                     if depth > p.max_depth_cm:
                         continue
-                    vol = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.005)
+                    vol = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.005,
+                                                  object_solid=solid)
                     if not _accept(p, gtype, rep.fingers_in_contact, depth, vol, sim):
                         continue
-                    vol_1mm = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.001)
+                    vol_1mm = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.001,
+                                                      object_solid=solid)
                     n_power += gtype == "power"
                     k = len(accepted)
                     sample = self._samples(entry, k, v, ov, of, obj_sdf)
@@ -509,6 +514,9 @@ def build_dataset(out: Path, preset: Preset, seed: int = 0, workers: int = 1,
     else:
         import multiprocessing as mp
 
+        # One libigl thread per worker process (its default is one per core): with one
+        # process per core, more threads only contend.
+        os.environ.setdefault("IGL_NUM_THREADS", "1")
         with mp.get_context("spawn").Pool(workers) as pool:
             for side in pool.imap_unordered(_worker_main, jobs):
                 if progress:

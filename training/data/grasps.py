@@ -51,6 +51,10 @@ class SynthesisConfig:
     contact_target_m: float = 0.0003  # zones aim just outside the surface
     w_contact: float = 1.0
     w_penetration: float = 100.0
+    # The optimisation skins the contact-zone vertices and every k-th other vertex (weight
+    # k in the penetration sum, so it estimates the full-mesh sum); 1 = every vertex.
+    # Skinning, its gradient and the SDF lookups scale with the vertices read.
+    penetration_stride: int = 5
     w_limits: float = 0.02
     w_prior: float = 2e-6
     w_shape: float = 1e-6
@@ -127,6 +131,17 @@ class GraspSynthesizer:
             self.zone_valid[z, : len(self.zones[name])] = True
         self.type_zones = torch.as_tensor(
             [[name in self.zones_for(t) for name in self.zone_names] for t in GRASP_TYPES])
+        # The optimisation's hand: zone vertices and a 1/k sample of the rest (see
+        # SynthesisConfig.penetration_stride); zone_rows indexes its vertices.
+        stride = max(1, int(self.cfg.penetration_stride))
+        zone_ids = np.unique(self.zone_table[self.zone_valid].numpy())
+        others = np.setdiff1d(np.arange(hand.num_vertices), zone_ids)[::stride]
+        self.opt_hand = hand.subset(np.union1d(zone_ids, others))
+        self.zone_rows = torch.as_tensor(self.opt_hand.rows(self.zone_table.numpy().ravel())
+                                         ).reshape(self.zone_table.shape)
+        is_other = ~np.isin(self.opt_hand.vertex_ids, zone_ids)
+        self.penetration_weight = torch.as_tensor(np.where(is_other, float(stride), 1.0),
+                                                  dtype=torch.float32)
 
     # ------------------------------------------------------------------ proxies
     def _capsules(self, rest: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -176,7 +191,17 @@ class GraspSynthesizer:
         """
         seg_a, seg_b = joints[:, self.capsule_a], joints[:, self.capsule_b]
         with torch.no_grad():
-            inside = E.point_segment_distance(points, seg_a, seg_b) < self.capsule_r
+            # Squared distances from batched products, (B, N, S) without the (B, N, S, 3)
+            # temporaries of point_segment_distance; a slightly inflated radius, since the
+            # exact recomputation below gives 0 to any pair that is not inside.
+            ab = seg_b - seg_a
+            ab2 = ab.square().sum(-1).clamp_min(1e-12)  # (B, S)
+            p_ab = points @ ab.transpose(1, 2) - (seg_a * ab).sum(-1)[:, None]  # (ap . ab)
+            ap2 = (points.square().sum(-1)[:, :, None] - 2 * points @ seg_a.transpose(1, 2)
+                   + seg_a.square().sum(-1)[:, None])
+            t = (p_ab / ab2[:, None]).clamp(0, 1)
+            d2 = ap2 - 2 * t * p_ab + t.square() * ab2[:, None]
+            inside = d2 < (self.capsule_r * 1.01 + 1e-4).square()
         b, n, k = torch.nonzero(inside, as_tuple=True)
         distance = E.point_segment_distance(points[b, n][:, None], seg_a[b, k][:, None],
                                             seg_b[b, k][:, None])[:, 0, 0]
@@ -407,9 +432,9 @@ class GraspSynthesizer:
         hands_mean = self.hand.hands_mean * 0
         comps = self.hand.hands_components
 
-        def zone_distances(sdf_v: torch.Tensor) -> torch.Tensor:
+        def zone_distances(sdf_v: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
             """Soft-min distance of every zone to the contact target, (B, Z) metres."""
-            d = torch.abs(sdf_v[:, self.zone_table] - cfg.contact_target_m)  # (B, Z, L)
+            d = torch.abs(sdf_v[:, table] - cfg.contact_target_m)  # (B, Z, L)
             d = torch.where(self.zone_valid, d, torch.ones(()))  # padding: 1 m, weight 0
             return E.soft_min(d, 0.002, dim=2)
 
@@ -417,14 +442,15 @@ class GraspSynthesizer:
             act, pts_b = active_all[idx], obj_pts[idx]
 
             def energy(p: E.HandParameters) -> torch.Tensor:
-                out = self.hand(p.global_orient, p.hand_pose, p.betas, p.transl)
+                out = self.opt_hand(p.global_orient, p.hand_pose, p.betas, p.transl)
                 sdf_v = sdf(out.vertices)
-                zd = zone_distances(sdf_v)
+                zd = zone_distances(sdf_v, self.zone_rows)
                 reach = 0.05
                 att = torch.where(zd < reach, zd.square(), reach * (2 * zd - reach))
                 att = (att * act).sum(dim=1)
                 return (cfg.w_contact * att
-                        + cfg.w_penetration * E.penetration_energy(sdf_v)
+                        + cfg.w_penetration * (torch.relu(-sdf_v).square()
+                                               * self.penetration_weight).sum(dim=1)
                         + cfg.w_limits * E.joint_limit_penalty(p.hand_pose, self.axes, self.limits)
                         + cfg.w_prior * E.pose_prior(p.hand_pose, hands_mean, comps)
                         + cfg.w_shape * E.shape_prior(p.betas)
@@ -450,7 +476,7 @@ class GraspSynthesizer:
             self._squeeze(params, sdf)
             out = self.hand(params.global_orient, params.hand_pose, params.betas, params.transl)
             sdf_v = sdf(out.vertices)
-            zd = torch.where(active, zone_distances(sdf_v), torch.zeros(1))
+            zd = torch.where(active, zone_distances(sdf_v, self.zone_table), torch.zeros(1))
         return GraspCandidates(
             global_orient=params.global_orient.numpy().astype(np.float32),
             hand_pose=params.hand_pose.numpy().astype(np.float32),
