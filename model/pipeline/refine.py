@@ -53,6 +53,11 @@ class RefineConfig:
     Attributes
     ----------
     steps : Adam steps
+    push_out_iters : at most this many rigid push-out moves before the optimisation (0: none).
+        A fit that sits centimetres inside the object is first translated out along the
+        depth-weighted SDF gradient of its penetrating vertices (each move by the 90th
+        percentile depth); bounded Adam steps at ~1 mm each could not undo 3 cm.
+    push_out_margin_m : vertices deeper than this count as penetrating for the push-out
     contact_reach_m : a pad whose closest vertex is nearer than this (metres) is attracted
     contact_temperature_m : soft-min temperature of the pads' distance; the soft-min sits
         about ``T ln k`` below the true minimum of a k-vertex pad, so a small T is needed
@@ -62,6 +67,8 @@ class RefineConfig:
     """
 
     steps: int = 60
+    push_out_iters: int = 8
+    push_out_margin_m: float = 0.001
     contact_reach_m: float = 0.02
     contact_temperature_m: float = 0.0005
     penetration_weight: float = 30.0
@@ -187,6 +194,39 @@ def contact_zones(hand: HandModel, pad_radius_m: float = 0.015) -> list[torch.Te
     return [z for z in zones if len(z)]
 
 
+def push_out(vertices: torch.Tensor, object_sdf: object, iters: int = 8,
+             margin_m: float = 0.001) -> torch.Tensor:
+    """Rigid translations (B, 3) metres that move hands out of the object.
+
+    Each of at most ``iters`` moves translates a hand along the depth-weighted mean SDF
+    gradient (outward) of its vertices deeper than ``margin_m``, by the 90th percentile
+    of their depths; a hand with no such vertex stays. Each move costs one SDF lookup
+    with its gradient.
+
+    Parameters
+    ----------
+    vertices : (B, V, 3) metres, the object SDF's frame
+    object_sdf : callable ``(B, N, 3) metres -> (B, N) metres``, differentiable
+    """
+    shift = torch.zeros(vertices.shape[0], 3, dtype=vertices.dtype)
+    base = vertices.detach()
+    for _ in range(max(0, int(iters))):
+        moved = (base + shift[:, None, :]).requires_grad_(True)
+        sdf = object_sdf(moved)  # type: ignore[operator]
+        (grad,) = torch.autograd.grad(sdf.sum(), moved)
+        with torch.no_grad():
+            depth = torch.relu(-sdf - margin_m)  # (B, V)
+            inside = depth > 0
+            if not bool(inside.any()):
+                break
+            direction = (grad * depth[..., None]).sum(1)
+            direction = direction / direction.norm(dim=1, keepdim=True).clamp_min(1e-12)
+            q = torch.stack([torch.quantile(d[m], 0.9) if bool(m.any()) else d.new_zeros(())
+                             for d, m in zip(depth, inside, strict=True)])
+            shift = shift + direction * (q + margin_m)[:, None] * inside.any(1, keepdim=True)
+    return shift.detach()
+
+
 def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
                  config: RefineConfig | None = None) -> tuple[HandParameters, torch.Tensor]:
     """Refine a batch of fitted hands against one object SDF.
@@ -209,6 +249,10 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
     with torch.no_grad():
         fit_vertices = hand(start.global_orient, start.hand_pose, start.betas,
                             start.transl).vertices
+    shift = push_out(fit_vertices, object_sdf, cfg.push_out_iters, cfg.push_out_margin_m)
+    work.transl = (work.transl + shift).contiguous()
+    fit_vertices = fit_vertices + shift[:, None, :]  # the proximity term anchors here
+    with torch.no_grad():
         sdf0 = object_sdf(fit_vertices)  # type: ignore[operator]
     zones = contact_zones(hand)
     # Only pads already near the surface are pulled: the fit decides which fingers grasp.

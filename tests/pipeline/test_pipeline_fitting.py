@@ -12,7 +12,7 @@ from model.hand import load_hand_model
 from model.pipeline.energy import HandParameters
 from model.pipeline.evaluation import grasp_metrics
 from model.pipeline.fitting import FitConfig, fit_hand, kabsch
-from model.pipeline.refine import refine_hands
+from model.pipeline.refine import push_out, refine_hands
 
 torch.set_num_threads(1)
 
@@ -71,6 +71,46 @@ def test_fit_from_known_wrist_frames_with_the_generators_frame_settings() -> Non
     fit = fit_hand(hand, points, parts, GeneratorConfig().frame_fit, seed=0, frames=frames)
     error_cm = (fit.joints - truth.joints).norm(dim=-1).mean(-1) * 100
     assert float(error_cm.max()) <= 0.3, error_cm
+
+
+def _hand_in_box(depth_m: float):
+    """Mean-pose hand, palm down, its lowest point ``depth_m`` below a box's top face."""
+    hand = load_hand_model()
+    pose = hand.hands_mean[None].clone()
+    orient = torch.tensor([[np.pi / 2, 0.0, 0.0]])  # palm (rest -y) facing -z
+    with torch.no_grad():
+        v = hand(orient, pose).vertices[0].numpy()
+    box = trimesh.creation.box(extents=(0.3, 0.3, 0.1))
+    transl = torch.tensor([[-v[:, 0].mean(), -v[:, 1].mean(), 0.05 - v[:, 2].min() - depth_m]])
+    params = HandParameters(orient, pose, torch.zeros(1, 10), transl.float())
+    grid = SDFGrid.from_mesh(np.asarray(box.vertices), np.asarray(box.faces), resolution=48)
+    return hand, params, box, grid
+
+
+def test_push_out_moves_a_sunk_hand_out_along_the_normal() -> None:
+    hand, params, _, grid = _hand_in_box(0.03)
+    with torch.no_grad():
+        v = hand(params.global_orient, params.hand_pose, params.betas, params.transl).vertices
+    shift = push_out(v, grid, iters=8, margin_m=0.001)
+    assert shift.shape == (1, 3)
+    assert float(shift[0, 2]) > 0.025  # up, out of the top face
+    assert float(shift[0, :2].abs().max()) < 0.005
+    with torch.no_grad():
+        assert float(grid(v + shift[:, None]).min()) > -0.003
+    # a hand outside the object is left where it is
+    assert torch.equal(push_out(v + torch.tensor([0.0, 0.0, 0.1]), grid), torch.zeros(1, 3))
+
+
+def test_refinement_undoes_a_hand_sunk_3_cm() -> None:
+    """The measured failure of the fitted GF hands: centimetres inside the object."""
+    hand, params, box, grid = _hand_in_box(0.03)
+    refined, _ = refine_hands(hand, params, grid)
+    with torch.no_grad():
+        after_v = hand(refined.global_orient, refined.hand_pose, refined.betas,
+                       refined.transl).vertices[0].numpy()
+    after = grasp_metrics(after_v, hand.faces, hand.vertex_parts, box.vertices, box.faces)
+    assert after.penetration_depth_cm < 0.2, after
+    assert after.in_contact
 
 
 def test_refinement_removes_penetration_and_keeps_contact() -> None:

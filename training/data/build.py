@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -52,7 +53,9 @@ class Preset:
     # acceptance thresholds (per grasp)
     max_depth_cm: float = 0.5
     max_volume_cm3: float = 5.0
-    max_displacement_cm: float = 2.0
+    # 3 cm: of the candidates the simulation rejected at 2 cm, 15-20 % moved 2-3 cm
+    # (measured, 20 objects); accepted means stayed ~1 cm against the 1.5 cm target.
+    max_displacement_cm: float = 3.0
     min_fingers: int = 3
     min_fingers_two_finger_types: int = 2
     max_power_share: float = 0.6  # per object, so precision grasps make up >= a third
@@ -206,6 +209,9 @@ class ObjectWorker:
                                                                  contact_target_m=-0.0005,
                                                                  squeeze_depth_m=0.0005))
         self._renderer = None
+        # Why candidates were dropped, counted over this worker's objects (diagnostics).
+        self.rejections: Counter[str] = Counter()
+        self.rejected_displacements: list[float] = []
 
     def renderer(self):
         if self._renderer is None:
@@ -222,7 +228,7 @@ class ObjectWorker:
         from model.metrics.intersection import intersection_volume_cm3, penetration_depth_cm
         from model.metrics.simulation import ObjectSimulation
         from model.metrics.solid import Solid
-        from training.data.grasps import GRASP_TYPES
+        from training.data.grasps import DEFAULT_MIX, GRASP_TYPES
         from training.data.objects import make_object
 
         p = self.preset
@@ -247,10 +253,15 @@ class ObjectWorker:
             for batch in range(p.max_batches):
                 if len(accepted) >= p.grasps_per_object:
                     break
+                # Once the object has its share of power grasps, a further batch draws only
+                # precision types: power candidates would be optimised and then dropped
+                # (measured: 11 % of all optimised candidates).
+                mix = ({k: v for k, v in DEFAULT_MIX.items() if k != "power"}
+                       if n_power >= max_power else None)
                 try:
                     cand = self.synth.synthesize(ov, of, p.candidates_per_batch,
                                                  seed=_seed(self.seed, entry.index, 100 + batch),
-                                                 sdf=sdf_grid, surface=surface)
+                                                 sdf=sdf_grid, surface=surface, mix=mix)
                 except ValueError:
                     break  # the object offers no free approach
                 order = np.argsort(cand.zone_distance_m)  # most promising first
@@ -259,12 +270,15 @@ class ObjectWorker:
                     if len(accepted) >= p.grasps_per_object:
                         break
                     if cand.max_penetration_m[i] > 0.006 or cand.zone_distance_m[i] > 0.03:
+                        self.rejections["synthesis"] += 1
                         continue
                     v = cand.vertices[i].astype(np.float64)
                     gtype = GRASP_TYPES[int(cand.grasp_type[i])]
                     if gtype == "power" and n_power >= max_power:
+                        self.rejections["power_cap"] += 1
                         continue
                     if near[i] < _min_fingers(p, gtype):
+                        self.rejections["fingers"] += 1
                         continue  # the SDF grid already shows too few fingers touching
                     # Exact tests, stop at the first failure. Contact first (cheapest);
                     # then the simulation: it rejects about half of what is left, while
@@ -272,19 +286,25 @@ class ObjectWorker:
                     rep = contact_report(v, hand.faces, hand.vertex_parts, ov, of,
                                          object_solid=solid)
                     if not rep.in_contact or rep.fingers_in_contact < _min_fingers(p, gtype):
+                        self.rejections["fingers"] += 1
                         continue
                     if world is None:
                         world = ObjectSimulation(ov, of, cache_dir=self.cache_dir)
                     sim = world.displacement(v, hand.faces).displacement_cm
                     if sim > p.max_displacement_cm:
+                        self.rejections["simulation"] += 1
+                        self.rejected_displacements.append(sim)
                         continue
                     depth = penetration_depth_cm(v, hand.faces, ov, of, object_solid=solid)
                     if depth > p.max_depth_cm:
+                        self.rejections["depth"] += 1
                         continue
                     vol = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.005,
                                                   object_solid=solid)
                     if not _accept(p, gtype, rep.fingers_in_contact, depth, vol, sim):
+                        self.rejections["volume"] += 1
                         continue
+                    self.rejections["accepted"] += 1
                     vol_1mm = intersection_volume_cm3(v, hand.faces, ov, of, pitch_m=0.001,
                                                       object_solid=solid)
                     n_power += gtype == "power"
