@@ -18,7 +18,7 @@ All positions are metres in the frame of the target points.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -208,11 +208,14 @@ def _random_rotations(n: int, max_angle: float, gen: torch.Generator) -> torch.T
 
 
 def initial_parameters(hand: HandModel, targets: PartTargets, num_inits: int, perturb_rad: float,
-                       seed: int, frames: list[tuple[ArrayLike, ArrayLike]] | None = None
+                       seed: int | Sequence[int],
+                       frames: list[tuple[ArrayLike, ArrayLike]] | None = None
                        ) -> HandParameters:
     """Batched initialisations (G * num_inits, grasp-major) from the part centroids, or
     from known wrist frames (``frames``: per grasp rotation (3, 3) and wrist (3,) metres,
-    e.g. a hand-frame field's latent); the other initialisations perturb the first."""
+    e.g. a hand-frame field's latent); the other initialisations perturb the first.
+    ``seed``: one seed for all perturbations, or one per grasp (grasp ``g``'s then do not
+    depend on the other grasps)."""
     g = targets.points[0].shape[0]
     pose = hand.hands_mean.detach().reshape(1, 45).float()
     with torch.no_grad():
@@ -240,11 +243,17 @@ def initial_parameters(hand: HandModel, targets: PartTargets, num_inits: int, pe
             mean_t = (tgt_cent * present[..., None]).sum(1) / n
             mean_r = (rest_cent[None] * present[..., None]).sum(1) / n
             t[few] = (mean_t - mean_r)[few]
-    gen = torch.Generator().manual_seed(int(seed))
     rot = rot.repeat_interleave(num_inits, 0)
     t = t.repeat_interleave(num_inits, 0)
     centre = tgt_cent[:, 0].repeat_interleave(num_inits, 0)  # rotate about the palm centroid
-    perturb = _random_rotations(len(rot), perturb_rad, gen)
+    if isinstance(seed, int | np.integer):
+        perturb = _random_rotations(len(rot), perturb_rad, torch.Generator().manual_seed(int(seed)))
+    else:
+        if len(seed) != g:
+            raise ValueError(f"{len(seed)} seeds for {g} grasps")
+        perturb = torch.cat([_random_rotations(num_inits, perturb_rad,
+                                               torch.Generator().manual_seed(int(s)))
+                             for s in seed])
     perturb[::num_inits] = torch.eye(3)
     new_rot = perturb @ rot
     # x -> P (R x + t - c) + c
@@ -263,7 +272,7 @@ def _cosine(steps: int) -> Callable[[int], float]:
 
 
 def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
-             config: FitConfig | None = None, seed: int = 0,
+             config: FitConfig | None = None, seed: int | Sequence[int] = 0,
              frames: list[tuple[ArrayLike, ArrayLike]] | None = None) -> FitOutput:
     """Fit the hand model to part-labelled surface points, several grasps at once.
 
@@ -275,8 +284,10 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     parts : list of G arrays (N_g,) int
         Part label of each point (0 palm .. 5 little; other values ignored).
     config : FitConfig, optional
-    seed : int
-        Seeds the point subsets and the initialisations (same seed, same fit).
+    seed : int or sequence of G ints
+        Seeds the point subsets and the initialisations (same seed, same fit). One seed
+        per grasp makes each grasp's subset and initialisations its own: fitting grasp
+        ``g`` alone with ``seed[g]`` starts from the same state.
     frames : list of G (rotation (3, 3), wrist (3,) metres), optional
         Known wrist frames to start from instead of the part-centroid Kabsch pose.
 
@@ -286,11 +297,15 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
         The kept fit of each grasp.
     """
     cfg = config or FitConfig()
-    rng = np.random.default_rng(seed)
+    per_grasp = not isinstance(seed, int | np.integer)
+    if per_grasp and len(seed) != len(points):  # type: ignore[arg-type]
+        raise ValueError(f"{len(seed)} seeds for {len(points)} grasps")  # type: ignore[arg-type]
+    shared = None if per_grasp else np.random.default_rng(int(seed))  # type: ignore[arg-type]
     sub_points, sub_parts = [], []
-    for x, lab in zip(points, parts, strict=True):
+    for g, (x, lab) in enumerate(zip(points, parts, strict=True)):
         x, lab = np.asarray(x, np.float32), np.asarray(lab, np.int64)
         if len(x) > cfg.num_points:
+            rng = shared or np.random.default_rng(int(seed[g]))  # type: ignore[index]
             keep = rng.choice(len(x), cfg.num_points, replace=False)
             x, lab = x[keep], lab[keep]
         sub_points.append(x)

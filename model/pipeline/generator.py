@@ -352,31 +352,35 @@ class Generator:
         unrefined_joints = np.zeros((0, 21, 3))
         if decoded:
             t = time.perf_counter()
-            # One fit per grasp (its initialisations batched) with the grasp's own seed, so
-            # a grasp is reproducible alone, bit for bit, whatever else was drawn with it.
+            # One batched fit for every grasp (the step cost is mostly per-op overhead, so
+            # 4 grasps cost ~1.5x one), each grasp with its own seed for its point subset
+            # and initialisations. Alone, a grasp starts from the same state; the batch
+            # pads the per-part targets to the widest grasp, which changes float rounding
+            # only (measured: fitted vertices within 1 mm of the grasp fitted alone).
             # Hand-frame fields know the wrist frame: start there, with fewer restarts.
-            fits = [fit_hand(self.hand, [d.vertices_m], [d.parts],
-                             self.config.fit if d.frame is None else self.config.frame_fit,
-                             seed=d.seed, frames=None if d.frame is None else [d.frame])
-                    for d in decoded]
+            framed = all(d.frame is not None for d in decoded)
+            fits = fit_hand(self.hand, [d.vertices_m for d in decoded],
+                            [d.parts for d in decoded],
+                            self.config.frame_fit if framed else self.config.fit,
+                            seed=[d.seed for d in decoded],
+                            frames=[d.frame for d in decoded] if framed else None)
             timings["fit"] = time.perf_counter() - t
-            fit_vertices = torch.cat([f.vertices for f in fits])
-            fit_errors = [float(f.fit_error_m[0]) for f in fits]
-            params_list = [f.params for f in fits]
+            fit_vertices = fits.vertices
+            fit_errors = [float(e) for e in fits.fit_error_m]
+            params_list = [fits.params.select(torch.tensor([i])) for i in range(len(decoded))]
             vertices = fit_vertices
-            joints = torch.cat([f.joints for f in fits])
+            joints = fits.joints
             unrefined = fit_vertices.numpy().astype(np.float64) + centre
             unrefined_joints = joints.numpy().astype(np.float64) + centre
             if refine:
                 t = time.perf_counter()
                 obj_sdf = obj_sdf or self.object_sdf(centred, object_latent)
-                params_list = [refine_hands(self.hand, p, obj_sdf, self.config.refine)[0]
-                               for p in params_list]
+                refined = refine_hands(self.hand, fits.params, obj_sdf, self.config.refine)[0]
+                params_list = [refined.select(torch.tensor([i])) for i in range(len(decoded))]
                 with torch.no_grad():
-                    outs = [self.hand(p.global_orient, p.hand_pose, p.betas, p.transl)
-                            for p in params_list]
-                vertices = torch.cat([o.vertices for o in outs])
-                joints = torch.cat([o.joints for o in outs])
+                    out = self.hand(refined.global_orient, refined.hand_pose, refined.betas,
+                                    refined.transl)
+                vertices, joints = out.vertices, out.joints
                 timings["refine"] = time.perf_counter() - t
             t = time.perf_counter()
             solid = None

@@ -122,3 +122,20 @@ def test_other_preset_in_same_folder_is_refused(tmp_path: Path) -> None:
     build_dataset(out, MICRO, seed=7, shard=(0, 3))
     with pytest.raises(ValueError, match="another preset/seed"):
         build_dataset(out, MICRO, seed=8)
+
+
+def test_card_keeps_the_notes_below_the_marker(tiny: tuple[Path, float], tmp_path: Path) -> None:
+    from training.data.stats import NOTES_MARKER, write_card
+
+    out, _ = tiny
+    card, figure = tmp_path / "DATASET.md", tmp_path / "grid.png"
+    write_card(out, card, figure, command="graspfield data build --preset tiny")
+    text = card.read_text()
+    assert NOTES_MARKER in text and "graspfield data build --preset tiny" in text
+    assert "grasps per process-second" in text
+    card.write_text(text + "\nMeasured: the build took 1 minute.\n")
+    write_card(out, card, figure)
+    again = card.read_text()
+    assert again.count(NOTES_MARKER) == 1
+    assert "Measured: the build took 1 minute." in again
+    assert figure.stat().st_size > 1000

@@ -67,6 +67,8 @@ def dataset_stats(data: Path) -> dict:
         float("nan"),
         "three_plus_fingers_percent": 100 * mean(col["fingers_in_contact"] >= 3),
         "precision_percent": 100 * mean(np.isin(types, list(PRECISION))),
+        # Worker time: each shard's build seconds, summed over shards (process-seconds).
+        "shard_seconds": float(sum(s.get("seconds", 0.0) for s in sidecars)),
     }
 
 
@@ -92,7 +94,13 @@ def format_stats(s: dict) -> str:
         f"| >= 3 fingers in contact | {s['three_plus_fingers_percent']:.1f} % | >= 90 % |",
         f"| precision grasps | {s['precision_percent']:.1f} % | >= 25 % |",
     ]
+    if s.get("shard_seconds", 0.0) > 0:
+        lines += ["", f"worker time: {s['shard_seconds'] / 3600:.2f} process-hours, "
+                      f"{s['grasps'] / s['shard_seconds']:.3f} grasps per process-second"]
     return "\n".join(lines)
+
+
+NOTES_MARKER = "<!-- notes below this line are kept by `graspfield data card` -->"
 
 
 def picture_grid(data: Path, path: Path, n: int = 12, seed: int = 0, size: int = 192) -> Path:
@@ -137,6 +145,12 @@ def write_card(data: Path, out: Path, figure: Path, command: str = "") -> Path:
     """Write ``docs/DATASET.md`` for a built dataset."""
     s = dataset_stats(data)
     manifest = json.loads((Path(data) / "manifest.json").read_text())
+    # Hand-written notes (measurements, history) below the marker survive a rewrite.
+    notes = ""
+    if Path(out).is_file():
+        old = Path(out).read_text()
+        if NOTES_MARKER in old:
+            notes = old.split(NOTES_MARKER, 1)[1].strip()
     picture_grid(data, figure)
     rel = Path(figure).name
     text = f"""# Dataset card: synthetic ObMan-like grasps
@@ -162,6 +176,10 @@ with masks, depth and cameras.
 ## Random grasps
 
 ![random grasps](figures/{rel})
+
+{NOTES_MARKER}
+
+{notes}
 """
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
