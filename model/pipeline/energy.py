@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 SDFFn = Callable[[torch.Tensor], torch.Tensor]
@@ -236,6 +237,42 @@ def point_segment_distance(points: torch.Tensor, seg_a: torch.Tensor,
     t = (ap * ab[:, None]).sum(-1) / ab.square().sum(-1).clamp_min(1e-12)[:, None]
     closest = seg_a[:, None] + t.clamp(0, 1)[..., None] * ab[:, None]
     return torch.linalg.norm(points[:, :, None, :] - closest, dim=-1)
+
+
+def hand_capsules(hand: torch.nn.Module) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Inner capsule proxies of a hand model: one per finger bone plus the palm.
+
+    Returns keypoint index pairs ``(a, b)`` (S,) into the 21 OpenPose keypoints and radii
+    (S,) metres: 75 % of the rest skin's nearest approach to each bone (the palmar pad
+    side, since joints sit palmar of the tube axis), so the proxies stay inside the skin
+    and contact stays possible. For :func:`capsule_penetration`.
+    """
+    # OpenPose chains: wrist 0, thumb 1-4, index 5-8, middle 9-12, ring 13-16, little 17-20.
+    a_idx, b_idx = [], []
+    for f in range(5):
+        base = 1 + 4 * f
+        for k in range(3):
+            a_idx.append(base + k)
+            b_idx.append(base + k + 1)
+    for f in range(1, 5):  # palm: wrist to each finger's MCP
+        a_idx.append(0)
+        b_idx.append(1 + 4 * f)
+    a_idx.append(0)
+    b_idx.append(1)  # thumb metacarpal base
+    with torch.no_grad():
+        out = hand()
+    rest = out.vertices[0].numpy()  # float32, as the dataset build has always used
+    joints = out.joints[0].numpy()
+    radii = []
+    for a, b in zip(a_idx, b_idx, strict=True):
+        pa, pb = joints[a], joints[b]
+        ab = pb - pa
+        t = np.clip((rest - pa) @ ab / (ab @ ab), 0, 1)
+        d = np.linalg.norm(rest - (pa + t[:, None] * ab), axis=1)
+        mid = (t > 0.3) & (t < 0.7)
+        radii.append(0.75 * float(np.quantile(d[mid], 0.05)) if mid.any() else 0.004)
+    return (torch.as_tensor(a_idx), torch.as_tensor(b_idx),
+            torch.as_tensor(radii, dtype=torch.float32))
 
 
 def capsule_penetration(points: torch.Tensor, seg_a: torch.Tensor, seg_b: torch.Tensor,

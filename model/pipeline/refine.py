@@ -36,7 +36,9 @@ from model.geometry.sdf import SDFGrid
 from model.hand import HandModel
 from model.pipeline.energy import (
     HandParameters,
+    capsule_penetration,
     contact_attraction,
+    hand_capsules,
     joint_limit_penalty,
     optimise,
     penetration_energy,
@@ -53,25 +55,32 @@ class RefineConfig:
     Attributes
     ----------
     steps : Adam steps
-    push_out_iters : at most this many rigid push-out moves before the optimisation (0: none).
-        A fit that sits centimetres inside the object is first translated out along the
-        depth-weighted SDF gradient of its penetrating vertices (each move by the 90th
-        percentile depth); bounded Adam steps at ~1 mm each could not undo 3 cm.
+    push_out_iters : rounds of :func:`push_out` before the optimisation (0: none). A fit
+        that sits centimetres inside the object is first translated out, by the shortest
+        move along the depth-weighted SDF gradient of its penetrating vertices; bounded
+        Adam steps of ~1 mm each could not undo 3 cm.
     push_out_margin_m : vertices deeper than this count as penetrating for the push-out
     contact_reach_m : a pad whose closest vertex is nearer than this (metres) is attracted
     contact_temperature_m : soft-min temperature of the pads' distance; the soft-min sits
         about ``T ln k`` below the true minimum of a k-vertex pad, so a small T is needed
         for the pads to reach the surface (2 mm leaves them ~3 mm off)
+    capsule_weight : weight (cm²) of object cloud points inside the hand's bone capsules
+        (:func:`model.pipeline.energy.hand_capsules`). The grid SDF cannot hold a wall
+        thinner than its spacing (bowls, mugs: measured hands through 4 mm walls with
+        5-29 cm³ of overlap and no grid penetration); the cloud's own points can.
+    capsule_points : cloud points used by that term (seeded subset)
     penetration_weight, contact_weight, proximity_weight, pose_weight, joint_limit_weight
         Weights; penetration, contact and proximity are in cm².
     """
 
     steps: int = 60
-    push_out_iters: int = 8
+    push_out_iters: int = 3
     push_out_margin_m: float = 0.001
     contact_reach_m: float = 0.02
     contact_temperature_m: float = 0.0005
     penetration_weight: float = 30.0
+    capsule_weight: float = 30.0
+    capsule_points: int = 600
     contact_weight: float = 3.0
     proximity_weight: float = 0.3
     pose_weight: float = 1.0e-3
@@ -146,6 +155,56 @@ def estimate_normals(points: ArrayLike, k: int = 12) -> NDArray[np.float64]:
     return vecs[:, :, 0]
 
 
+def free_lengths(points: ArrayLike, normals: ArrayLike, lateral_m: float | None = None,
+                 min_along_m: float = 0.0015, chunk: int = 256
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """How far each point sees along ``+n`` and ``-n`` before the cloud blocks the view.
+
+    A cloud point ``q`` blocks the ray from ``p`` along ``±n`` when it lies within
+    ``lateral_m`` of the ray's line and more than ``min_along_m`` along it (the point's
+    own surface patch lies in its tangent plane and is skipped). The outward side of a
+    surface sees farther: on a thin wall (a bowl, a mug) the inward ray meets the wall's
+    other face a few millimetres away while the outward one crosses the cavity or leaves;
+    on a solid the inward ray meets the far side. Exact over all pairs, in chunks.
+
+    Parameters
+    ----------
+    points, normals : (N, 3) metres / unit (sign arbitrary)
+    lateral_m : ray radius; default 1.5 x the median nearest-neighbour spacing
+
+    Returns
+    -------
+    plus, minus : (N,) metres, ``inf`` where nothing blocks
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, np.float64)
+    nrm = np.asarray(normals, np.float64)
+    if lateral_m is None:
+        d, _ = cKDTree(pts).query(pts, k=2)
+        lateral_m = 1.5 * float(np.median(d[:, 1]))
+    return free_lengths_of(pts, nrm, np.arange(len(pts)), lateral_m, min_along_m, chunk)
+
+
+def free_lengths_of(points: NDArray[np.float64], normals: NDArray[np.float64],
+                    probe: NDArray[np.int64], lateral_m: float, min_along_m: float = 0.0015,
+                    chunk: int = 256) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`free_lengths` of the points ``probe`` only (blockers: the whole cloud)."""
+    plus = np.full(len(probe), np.inf)
+    minus = np.full(len(probe), np.inf)
+    for start in range(0, len(probe), chunk):
+        sel = probe[start:start + chunk]
+        p, n = points[sel], normals[sel]
+        rel = points[None, :, :] - p[:, None, :]  # (c, N, 3)
+        along = np.einsum("cnk,ck->cn", rel, n)
+        lateral2 = np.einsum("cnk,cnk->cn", rel, rel) - along ** 2
+        near = lateral2 < lateral_m ** 2
+        plus[start:start + chunk] = np.where(near & (along > min_along_m), along, np.inf).min(1)
+        minus[start:start + chunk] = np.where(near & (along < -min_along_m), -along,
+                                              np.inf).min(1)
+    return plus, minus
+
+
 def orient_normals(points: ArrayLike, normals: ArrayLike,
                    object_sdf: object | None = None, offset_m: float = 0.005
                    ) -> NDArray[np.float64]:
@@ -164,12 +223,33 @@ def orient_normals(points: ArrayLike, normals: ArrayLike,
     nrm = np.asarray(normals, np.float64).copy()
     outward = pts - pts.mean(0)
     sign = np.where((outward * nrm).sum(1) < 0, -1.0, 1.0)
+    # Visibility first: the outward side sees at least twice as far (see free_lengths),
+    # measured on every 4th point against the whole cloud.
+    from scipy.spatial import cKDTree
+
+    probe = np.arange(len(pts))
+    spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+    plus, minus = free_lengths_of(pts, nrm, probe, 1.5 * spacing)
+    seen = np.zeros(len(pts))
+    seen[probe] = np.where(plus > 2 * minus, 1.0, np.where(minus > 2 * plus, -1.0, 0.0))
     if object_sdf is not None:
         both = np.concatenate([pts + offset_m * nrm, pts - offset_m * nrm])
         values = np.asarray(object_sdf(both), np.float64)  # type: ignore[operator]
         diff = values[: len(pts)] - values[len(pts):]
         decisive = np.abs(diff) > 0.1 * offset_m
         sign = np.where(decisive, np.sign(diff), sign)
+    sign = np.where(seen != 0, seen, sign)
+    # Points that could not tell take the majority of the neighbours that could, on the
+    # same sheet of surface (nearly in the point's tangent plane, so not the far face of
+    # a thin wall); with none, the network's or the centroid's sign above.
+    k = min(16, len(pts))
+    _, idx = cKDTree(pts).query(pts, k=k)
+    rel = pts[idx] - pts[:, None, :]
+    off_plane = np.abs(np.einsum("nkd,nd->nk", rel, nrm))
+    same_sheet = off_plane < 0.12 * np.linalg.norm(rel, axis=2) + 0.0005
+    align = np.sign(np.einsum("nkd,nd->nk", nrm[idx], nrm)) * same_sheet
+    vote = (align * seen[idx]).sum(1)
+    sign = np.where(seen != 0, seen, np.where(vote != 0, np.sign(vote), sign))
     return nrm * sign[:, None]
 
 
@@ -194,20 +274,29 @@ def contact_zones(hand: HandModel, pad_radius_m: float = 0.015) -> list[torch.Te
     return [z for z in zones if len(z)]
 
 
-def push_out(vertices: torch.Tensor, object_sdf: object, iters: int = 8,
-             margin_m: float = 0.001) -> torch.Tensor:
-    """Rigid translations (B, 3) metres that move hands out of the object.
+def push_out(vertices: torch.Tensor, object_sdf: object, iters: int = 3,
+             margin_m: float = 0.001, search_steps: int = 10,
+             max_shift_m: float = 0.04) -> torch.Tensor:
+    """Shortest rigid translations (B, 3) metres that move hands out of the object.
 
-    Each of at most ``iters`` moves translates a hand along the depth-weighted mean SDF
-    gradient (outward) of its vertices deeper than ``margin_m``, by the 90th percentile
-    of their depths; a hand with no such vertex stays. Each move costs one SDF lookup
-    with its gradient.
+    Each of at most ``iters`` rounds picks the direction of the depth-weighted mean SDF
+    gradient (outward) of the vertices deeper than ``margin_m``, then finds by bisection
+    the smallest move along it that leaves no vertex deeper than ``margin_m`` (the upper
+    end doubles, at most 4 times, until it clears). A hand with no such vertex stays, so
+    a hand touching the object keeps touching it. A move longer than ``max_shift_m``
+    (the deepest measured fits were ~3.5 cm in) is not made: it means the SDF is wrong
+    there (a cloud SDF's sign errors in a bowl's cavity sent hands 10-20 cm away). Cost:
+    one SDF lookup with gradient and about ``search_steps + 5`` without per round.
 
     Parameters
     ----------
     vertices : (B, V, 3) metres, the object SDF's frame
     object_sdf : callable ``(B, N, 3) metres -> (B, N) metres``, differentiable
     """
+    def deepest(points: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return torch.relu(-object_sdf(points)).amax(1)  # type: ignore[operator]
+
     shift = torch.zeros(vertices.shape[0], 3, dtype=vertices.dtype)
     base = vertices.detach()
     for _ in range(max(0, int(iters))):
@@ -215,15 +304,36 @@ def push_out(vertices: torch.Tensor, object_sdf: object, iters: int = 8,
         sdf = object_sdf(moved)  # type: ignore[operator]
         (grad,) = torch.autograd.grad(sdf.sum(), moved)
         with torch.no_grad():
-            depth = torch.relu(-sdf - margin_m)  # (B, V)
-            inside = depth > 0
-            if not bool(inside.any()):
+            depth = torch.relu(-sdf.detach() - margin_m)  # (B, V)
+            todo = (depth > 0).any(1)
+            if not bool(todo.any()):
                 break
             direction = (grad * depth[..., None]).sum(1)
             direction = direction / direction.norm(dim=1, keepdim=True).clamp_min(1e-12)
-            q = torch.stack([torch.quantile(d[m], 0.9) if bool(m.any()) else d.new_zeros(())
-                             for d, m in zip(depth, inside, strict=True)])
-            shift = shift + direction * (q + margin_m)[:, None] * inside.any(1, keepdim=True)
+            direction = direction * todo[:, None]
+            start = base + shift[:, None, :]
+
+            def clear(t: torch.Tensor, start: torch.Tensor = start,
+                      direction: torch.Tensor = direction) -> torch.Tensor:
+                return deepest(start + (t[:, None] * direction)[:, None, :]) <= margin_m
+
+            lo = torch.zeros(len(base), dtype=base.dtype)
+            hi = depth.amax(1) + margin_m
+            for _ in range(4):  # grow the upper end until it clears
+                ok = clear(hi)
+                if bool(ok.all()):
+                    break
+                hi = torch.where(ok, hi, 2 * hi)
+            ok = clear(hi)
+            for _ in range(max(1, int(search_steps))):
+                mid = 0.5 * (lo + hi)
+                good = clear(mid)
+                hi = torch.where(good & ok, mid, hi)
+                lo = torch.where(good & ok, lo, mid)
+            step = torch.where(hi + shift.norm(dim=1) <= max_shift_m, hi, torch.zeros_like(hi))
+            shift = shift + direction * step[:, None]
+            if not bool((step > 0).any()):
+                break
     return shift.detach()
 
 
@@ -263,11 +373,23 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
               if hand.joint_limits is not None else None)
     mean = hand.hands_mean.detach().float()
     comps = hand.hands_components.detach().float()
+    cloud = getattr(object_sdf, "points", None)
+    caps = None
+    if cloud is not None and cfg.capsule_weight > 0 and len(cloud):
+        rng = np.random.default_rng(0)
+        pick = rng.choice(len(cloud), min(cfg.capsule_points, len(cloud)), replace=False)
+        cloud_t = torch.as_tensor(np.asarray(cloud)[np.sort(pick)], dtype=torch.float32)
+        caps = (*hand_capsules(hand), cloud_t[None].expand(len(start.transl), -1, -1))
 
     def energy(p: HandParameters) -> torch.Tensor:
-        verts = hand(p.global_orient, p.hand_pose, p.betas, p.transl).vertices
+        out = hand(p.global_orient, p.hand_pose, p.betas, p.transl)
+        verts = out.vertices
         sdf = object_sdf(verts)  # type: ignore[operator]
         e = cfg.penetration_weight * CM2_PER_M2 * penetration_energy(sdf) / math.sqrt(sdf.shape[1])
+        if caps is not None:
+            a, b, r, pts = caps
+            e = e + cfg.capsule_weight * CM2_PER_M2 * capsule_penetration(
+                pts, out.joints[:, a], out.joints[:, b], r) / math.sqrt(pts.shape[1])
         contact = torch.stack([contact_attraction(sdf, [z], temperature=cfg.contact_temperature_m)
                                for z in zones], 1)
         e = e + cfg.contact_weight * CM2_PER_M2 * (contact * active).sum(1)

@@ -91,7 +91,7 @@ def test_push_out_moves_a_sunk_hand_out_along_the_normal() -> None:
     hand, params, _, grid = _hand_in_box(0.03)
     with torch.no_grad():
         v = hand(params.global_orient, params.hand_pose, params.betas, params.transl).vertices
-    shift = push_out(v, grid, iters=8, margin_m=0.001)
+    shift = push_out(v, grid, iters=3, margin_m=0.001)
     assert shift.shape == (1, 3)
     assert float(shift[0, 2]) > 0.025  # up, out of the top face
     assert float(shift[0, :2].abs().max()) < 0.005

@@ -115,7 +115,7 @@ class GraspSynthesizer:
         rest = hand().vertices[0].detach().numpy()
         self.palm_point = rest[self.zones["palm"].numpy()].mean(axis=0)
         # Keypoint pairs of different fingers (PIP, DIP, tip of each finger).
-        self.capsule_a, self.capsule_b, self.capsule_r = self._capsules(rest)
+        self.capsule_a, self.capsule_b, self.capsule_r = E.hand_capsules(hand)
         kp = {f: [4 * i + 2, 4 * i + 3, 4 * i + 4] for i, f in enumerate(_FINGERS)}
         pairs = [(a, b) for i, f in enumerate(_FINGERS) for g in _FINGERS[i + 1:]
                  for a in kp[f] for b in kp[g]]
@@ -144,39 +144,6 @@ class GraspSynthesizer:
                                                   dtype=torch.float32)
 
     # ------------------------------------------------------------------ proxies
-    def _capsules(self, rest: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Inner capsule proxies of the hand: one per finger bone plus the palm.
-
-        Returns keypoint index pairs (into the 21 OpenPose keypoints plus
-        ``_PALM_POINTS``) and radii set to 80 % of the rest mesh's local radius,
-        so the proxies stay inside the skin.
-        """
-        # OpenPose chains: wrist 0, thumb 1-4, index 5-8, middle 9-12, ring 13-16, little 17-20.
-        a_idx, b_idx = [], []
-        for f in range(5):
-            base = 1 + 4 * f
-            for k in range(3):
-                a_idx.append(base + k)
-                b_idx.append(base + k + 1)
-        for f in range(1, 5):  # palm: wrist to each finger's MCP
-            a_idx.append(0)
-            b_idx.append(1 + 4 * f)
-        a_idx.append(0)
-        b_idx.append(1)  # thumb metacarpal base
-        joints = self.hand().joints[0].detach().numpy()
-        radii = []
-        for a, b in zip(a_idx, b_idx, strict=True):
-            pa, pb = joints[a], joints[b]
-            ab = pb - pa
-            t = np.clip((rest - pa) @ ab / (ab @ ab), 0, 1)
-            d = np.linalg.norm(rest - (pa + t[:, None] * ab), axis=1)
-            mid = (t > 0.3) & (t < 0.7)
-            # 75 % of the skin's nearest approach to the bone (the palmar pad side,
-            # since joints sit palmar of the tube axis), so contact stays possible.
-            radii.append(0.75 * float(np.quantile(d[mid], 0.05)) if mid.any() else 0.004)
-        return (torch.as_tensor(a_idx), torch.as_tensor(b_idx),
-                torch.as_tensor(radii, dtype=torch.float32))
-
     def _capsule_energy(self, points: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
         """:func:`energy.capsule_penetration` of object points in the hand's capsules, (B,).
 
