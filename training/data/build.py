@@ -425,7 +425,8 @@ def shard_done(out: Path, name: str) -> bool:
 
 def build_shard(worker: ObjectWorker, out: Path, name: str, object_ids: list[int],
                 plan: BuildPlan) -> dict:
-    """Build one shard atomically; returns its sidecar dict."""
+    """Build one shard atomically; returns its sidecar dict (with its build ``seconds``)."""
+    start = time.perf_counter()
     parts, records = [], []
     for idx in object_ids:
         entry = plan.objects[idx]
@@ -446,7 +447,7 @@ def build_shard(worker: ObjectWorker, out: Path, name: str, object_ids: list[int
     os.replace(tmp, npz)
     sidecar = {"name": name, "grasps": int(len(merged.get("grasp_type", []))),
                "objects": [plan.objects[i].id for i in object_ids], "records": records,
-               "sha256": file_sha256(npz)}
+               "sha256": file_sha256(npz), "seconds": time.perf_counter() - start}
     side_tmp = out / "shards" / f".{name}.tmp.json"
     side_tmp.write_text(json.dumps(sidecar, indent=1))
     os.replace(side_tmp, out / "shards" / f"{name}.json")
@@ -461,10 +462,7 @@ def _worker_main(args: tuple) -> dict:
     if worker is None:
         worker = ObjectWorker(plan.preset, plan.seed, Path(out) / ".cache", Path(out) / "objects")
         _WORKER_CACHE[key] = worker
-    start = time.perf_counter()
-    side = build_shard(worker, Path(out), name, ids, plan)
-    side["seconds"] = time.perf_counter() - start
-    return side
+    return build_shard(worker, Path(out), name, ids, plan)
 
 
 _WORKER_CACHE: dict = {}

@@ -68,7 +68,9 @@ def dataset_stats(data: Path) -> dict:
         "three_plus_fingers_percent": 100 * mean(col["fingers_in_contact"] >= 3),
         "precision_percent": 100 * mean(np.isin(types, list(PRECISION))),
         # Worker time: each shard's build seconds, summed over shards (process-seconds).
-        "shard_seconds": float(sum(s.get("seconds", 0.0) for s in sidecars)),
+        # (0 unless every shard recorded it: sidecars of older builds do not)
+        "shard_seconds": (float(sum(s["seconds"] for s in sidecars))
+                          if sidecars and all("seconds" in s for s in sidecars) else 0.0),
     }
 
 
