@@ -62,6 +62,10 @@ def create_app(settings: Settings | None = None,
         state.pool.start()
         await state.pool.run_setup(state.registry.load, factory, settings.hand_model,
                                    settings.threads_per_worker)
+        if settings.warmup:
+            spent = await state.pool.run_setup(state.registry.warm_up, settings.warmup)
+            log.info("warm-up: %d generation(s) per grasp model in %.1f s", settings.warmup,
+                     spent)
         # Everything loaded so far (torch, the models) lives as long as the process: move it
         # out of the cyclic collector's reach, so that a request's full collections do not
         # traverse it. Measured: building one grasp's JSON (a 40k-vertex GF mesh) took

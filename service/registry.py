@@ -107,6 +107,30 @@ class ModelRegistry:
                 self._load_one(path, factory, hand_model_path, threads)
         self.loaded = True
 
+    def warm_up(self, runs: int) -> float:
+        """Run ``runs`` one-grasp generations per grasp model on a synthetic box cloud.
+
+        Blocking; run it on the worker thread that will serve. Measured on the 2-core
+        machine: the first requests of a fresh process took 3.5 and 2.9 s, the third and
+        later 2.0-1.9 s (fit 1.9 -> 0.6 s) for the same body. Only the project's
+        :class:`model.pipeline.generator.Generator` is warmed (not test doubles).
+        Returns the seconds spent.
+        """
+        import time
+
+        from model.pipeline.generator import Generator
+
+        start = time.perf_counter()
+        rng = np.random.default_rng(0)
+        cloud = rng.uniform(-0.04, 0.04, (2000, 3))  # an 8 cm box's surface
+        axis = rng.integers(0, 3, len(cloud))
+        cloud[np.arange(len(cloud)), axis] = rng.choice([-0.04, 0.04], len(cloud))
+        for loaded in self.models.values():
+            if isinstance(loaded.generator, Generator):
+                for k in range(max(0, int(runs))):
+                    loaded.generator.generate(cloud, num_grasps=1, seed=k, refine=True)
+        return time.perf_counter() - start
+
     def _load_one(self, path: Path, factory: GeneratorFactory, hand_model_path: Path | None,
                   threads: int) -> None:
         try:

@@ -69,6 +69,9 @@ class RefineConfig:
         thinner than its spacing (bowls, mugs: measured hands through 4 mm walls with
         5-29 cm³ of overlap and no grid penetration); the cloud's own points can.
     capsule_points : cloud points used by that term (seeded subset)
+    snap_gap_m, snap_target_m : after the optimisation, a hand whose nearest vertex is
+        between ``snap_target_m`` and ``snap_gap_m`` from the object's cloud is moved to
+        ``snap_target_m`` of it (:func:`snap_to_contact`); 0 disables
     penetration_weight, contact_weight, proximity_weight, pose_weight, joint_limit_weight
         Weights; penetration, contact and proximity are in cm².
     """
@@ -81,6 +84,8 @@ class RefineConfig:
     penetration_weight: float = 30.0
     capsule_weight: float = 30.0
     capsule_points: int = 600
+    snap_gap_m: float = 0.03
+    snap_target_m: float = 0.001
     contact_weight: float = 3.0
     proximity_weight: float = 0.3
     pose_weight: float = 1.0e-3
@@ -189,19 +194,27 @@ def free_lengths(points: ArrayLike, normals: ArrayLike, lateral_m: float | None 
 def free_lengths_of(points: NDArray[np.float64], normals: NDArray[np.float64],
                     probe: NDArray[np.int64], lateral_m: float, min_along_m: float = 0.0015,
                     chunk: int = 256) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`free_lengths` of the points ``probe`` only (blockers: the whole cloud)."""
+    """:func:`free_lengths` of the points ``probe`` only (blockers: the whole cloud).
+
+    Pairwise terms from two float32 products per chunk (|q - p|² = |q|² + |p|² - 2 q·p,
+    along = q·n - p·n): 9M pairs of a 3,000-point cloud in ~30 ms instead of ~250 ms
+    for the (c, N, 3) differences.
+    """
+    q = torch.as_tensor(points, dtype=torch.float32)
+    q2 = q.square().sum(1)
     plus = np.full(len(probe), np.inf)
     minus = np.full(len(probe), np.inf)
-    for start in range(0, len(probe), chunk):
-        sel = probe[start:start + chunk]
-        p, n = points[sel], normals[sel]
-        rel = points[None, :, :] - p[:, None, :]  # (c, N, 3)
-        along = np.einsum("cnk,ck->cn", rel, n)
-        lateral2 = np.einsum("cnk,cnk->cn", rel, rel) - along ** 2
-        near = lateral2 < lateral_m ** 2
-        plus[start:start + chunk] = np.where(near & (along > min_along_m), along, np.inf).min(1)
-        minus[start:start + chunk] = np.where(near & (along < -min_along_m), -along,
-                                              np.inf).min(1)
+    inf = torch.tensor(float("inf"))
+    for start in range(0, len(probe), max(chunk, 1024)):
+        sel = torch.as_tensor(probe[start:start + max(chunk, 1024)])
+        p, n = q[sel], torch.as_tensor(normals[sel.numpy()], dtype=torch.float32)
+        along = n @ q.T - (p * n).sum(1, keepdim=True)  # (c, N)
+        dist2 = q2[None, :] + q2[sel][:, None] - 2.0 * (p @ q.T)
+        near = (dist2 - along.square()) < lateral_m ** 2
+        ahead = torch.where(near & (along > min_along_m), along, inf).amin(1)
+        behind = torch.where(near & (along < -min_along_m), -along, inf).amin(1)
+        plus[start:start + len(sel)] = ahead.double().numpy()
+        minus[start:start + len(sel)] = behind.double().numpy()
     return plus, minus
 
 
@@ -276,7 +289,7 @@ def contact_zones(hand: HandModel, pad_radius_m: float = 0.015) -> list[torch.Te
 
 def push_out(vertices: torch.Tensor, object_sdf: object, iters: int = 3,
              margin_m: float = 0.001, search_steps: int = 10,
-             max_shift_m: float = 0.04) -> torch.Tensor:
+             max_shift_m: float = 0.08) -> torch.Tensor:
     """Shortest rigid translations (B, 3) metres that move hands out of the object.
 
     Each of at most ``iters`` rounds picks the direction of the depth-weighted mean SDF
@@ -403,4 +416,39 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
     final = optimise(work, energy, cfg.steps,
                      lr={"global_orient": 0.01, "transl": 0.001, "hand_pose": 0.02},
                      schedule=lambda step: 1.0 - 0.8 * step / max(cfg.steps, 1))
+    if cloud is not None and cfg.snap_gap_m > 0 and len(cloud):
+        with torch.no_grad():
+            verts = hand(work.global_orient, work.hand_pose, work.betas, work.transl).vertices
+        work.transl = (work.transl + snap_to_contact(verts, np.asarray(cloud), cfg.snap_gap_m,
+                                                     cfg.snap_target_m)).contiguous()
     return work, final
+
+
+def snap_to_contact(vertices: torch.Tensor, cloud: NDArray[np.float64], max_gap_m: float = 0.03,
+                    target_m: float = 0.001) -> torch.Tensor:
+    """Translations (B, 3) metres that bring hands that float off the object back to it.
+
+    Distances to the object's own cloud points (exact, unlike a grid SDF, whose sign
+    errors can show a hand as touching while it is 1-2 cm off). A hand whose nearest
+    vertex is farther than ``target_m`` but within ``max_gap_m`` of the cloud moves
+    straight toward that nearest cloud point, by the gap less ``target_m``; no vertex
+    moves farther than its own distance to the cloud, so none passes through a cloud
+    point.
+
+    Parameters
+    ----------
+    vertices : (B, V, 3) metres, the cloud's frame
+    cloud : (N, 3) metres, object surface points
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(cloud)
+    shift = torch.zeros(vertices.shape[0], 3, dtype=vertices.dtype)
+    for b, v in enumerate(vertices.detach().numpy().astype(np.float64)):
+        dist, idx = tree.query(v)
+        k = int(np.argmin(dist))
+        gap = float(dist[k])
+        if target_m < gap <= max_gap_m:
+            direction = (cloud[idx[k]] - v[k]) / gap
+            shift[b] = torch.as_tensor(direction * (gap - target_m), dtype=vertices.dtype)
+    return shift

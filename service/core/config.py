@@ -80,6 +80,9 @@ class Settings(BaseSettings):
                                   description="Largest image decoded (width × height).")
     queue: int = Field(8, ge=0, le=10_000, description="Requests waiting for a worker.")
     timeout_s: float = Field(120.0, gt=0, description="Per-request time limit, seconds.")
+    warmup: int = Field(3, ge=0, le=10, description=(
+        "One-grasp generations per grasp model before ready (a cold process's first "
+        "requests ran 1.5-1.9x slower); 0 disables."))
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="Allowed CORS origins (comma-separated).")
     log_level: Literal["debug", "info", "warning", "error"] = "info"

@@ -12,7 +12,7 @@ from model.hand import load_hand_model
 from model.pipeline.energy import HandParameters
 from model.pipeline.evaluation import grasp_metrics
 from model.pipeline.fitting import FitConfig, fit_hand, kabsch
-from model.pipeline.refine import push_out, refine_hands
+from model.pipeline.refine import orient_normals, push_out, refine_hands, snap_to_contact
 
 torch.set_num_threads(1)
 
@@ -138,3 +138,31 @@ def test_refinement_removes_penetration_and_keeps_contact() -> None:
     assert after.penetration_depth_cm < 0.1, after
     assert after.intersection_volume_cm3 < before.intersection_volume_cm3
     assert after.in_contact
+
+
+def test_snap_to_contact_closes_a_small_gap_only() -> None:
+    cloud = np.stack(np.meshgrid(np.linspace(-0.05, 0.05, 21), np.linspace(-0.05, 0.05, 21),
+                                 [0.0], indexing="ij"), -1).reshape(-1, 3)  # a plane, z = 0
+    hand = torch.tensor([[[0.0, 0.0, 0.012], [0.01, 0.0, 0.02]],    # 12 mm above: snapped
+                         [[0.0, 0.0, 0.0005], [0.0, 0.0, 0.01]],    # touching: stays
+                         [[0.0, 0.0, 0.08], [0.0, 0.0, 0.09]]])     # 8 cm off: stays
+    shift = snap_to_contact(hand, cloud, max_gap_m=0.03, target_m=0.001)
+    assert torch.allclose(shift[0], torch.tensor([0.0, 0.0, -0.011]), atol=1e-6)
+    assert torch.equal(shift[1:], torch.zeros(2, 3))
+
+
+def test_orient_normals_by_visibility_on_a_thin_bowl() -> None:
+    """Inner and outer faces of a 4 mm wall: the centroid rule gets the inner face wrong."""
+    outer = trimesh.creation.icosphere(subdivisions=4, radius=0.08)
+    inner = trimesh.creation.icosphere(subdivisions=4, radius=0.076)
+    pts_o = np.asarray(outer.vertices)[np.asarray(outer.vertices)[:, 2] < 0]
+    pts_i = np.asarray(inner.vertices)[np.asarray(inner.vertices)[:, 2] < 0]
+    pts = np.concatenate([pts_o, pts_i])  # a hemispherical shell, open at the top
+    true = np.concatenate([pts_o / 0.08, -pts_i / 0.076])  # outward of the solid shell
+    flipped = true * np.where(np.arange(len(pts)) % 2, 1.0, -1.0)[:, None]
+    oriented = orient_normals(pts, flipped)
+    agree = np.mean(np.sum(oriented * true, axis=1) > 0)
+    assert agree > 0.9, agree
+    centroid_rule = np.mean(np.sum(np.where(np.sum(flipped * pts, 1, keepdims=True) < 0,
+                                            -flipped, flipped) * true, axis=1) > 0)
+    assert centroid_rule < 0.6  # what the cloud SDF used before (inner face all wrong)
