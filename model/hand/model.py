@@ -147,8 +147,8 @@ class HandModel(nn.Module):
         return coeffs @ self.hands_components[: coeffs.shape[-1]]
 
     def _inputs(self, global_orient: torch.Tensor | None, hand_pose: torch.Tensor | None,
-                    betas: torch.Tensor | None, transl: torch.Tensor | None
-                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                betas: torch.Tensor | None, transl: torch.Tensor | None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Validated ``(full_pose (B, 48), betas (B, S), transl (B, 3))`` of a forward call."""
         given = [t for t in (global_orient, hand_pose, betas, transl) if t is not None]
         batch = given[0].shape[0] if given else 1

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -52,14 +53,17 @@ def pose_prior(hand_pose: torch.Tensor, hands_mean: torch.Tensor,
     return 0.5 * (coeffs / stds).square().sum(dim=1)
 
 
-def penetration_energy(sdf_values: torch.Tensor) -> torch.Tensor:
+def penetration_energy(sdf_values: torch.Tensor, weights: torch.Tensor | None = None
+                       ) -> torch.Tensor:
     """Sum of squared penetration depths (m²) of points inside a surface.
 
     Parameters
     ----------
     sdf_values : (B, N) signed distances of hand points to the object
+    weights : (N,) per-point weights, optional (e.g. a vertex subset standing for more)
     """
-    return torch.relu(-sdf_values).square().sum(dim=1)
+    depth2 = torch.relu(-sdf_values).square()
+    return (depth2 if weights is None else depth2 * weights).sum(dim=1)
 
 
 def soft_min(values: torch.Tensor, temperature: float, dim: int = -1) -> torch.Tensor:
@@ -239,13 +243,15 @@ def point_segment_distance(points: torch.Tensor, seg_a: torch.Tensor,
     return torch.linalg.norm(points[:, :, None, :] - closest, dim=-1)
 
 
+@lru_cache(maxsize=8)
 def hand_capsules(hand: torch.nn.Module) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Inner capsule proxies of a hand model: one per finger bone plus the palm.
 
     Returns keypoint index pairs ``(a, b)`` (S,) into the 21 OpenPose keypoints and radii
     (S,) metres: 75 % of the rest skin's nearest approach to each bone (the palmar pad
     side, since joints sit palmar of the tube axis), so the proxies stay inside the skin
-    and contact stays possible. For :func:`capsule_penetration`.
+    and contact stays possible. For :func:`capsule_penetration`. Cached per hand model
+    (the refinement asks for them on every request).
     """
     # OpenPose chains: wrist 0, thumb 1-4, index 5-8, middle 9-12, ring 13-16, little 17-20.
     a_idx, b_idx = [], []

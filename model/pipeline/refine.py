@@ -161,7 +161,7 @@ def estimate_normals(points: ArrayLike, k: int = 12) -> NDArray[np.float64]:
 
 
 def free_lengths(points: ArrayLike, normals: ArrayLike, lateral_m: float | None = None,
-                 min_along_m: float = 0.0015, chunk: int = 256
+                 min_along_m: float = 0.0015, chunk: int = 1024
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """How far each point sees along ``+n`` and ``-n`` before the cloud blocks the view.
 
@@ -170,7 +170,9 @@ def free_lengths(points: ArrayLike, normals: ArrayLike, lateral_m: float | None 
     own surface patch lies in its tangent plane and is skipped). The outward side of a
     surface sees farther: on a thin wall (a bowl, a mug) the inward ray meets the wall's
     other face a few millimetres away while the outward one crosses the cavity or leaves;
-    on a solid the inward ray meets the far side. Exact over all pairs, in chunks.
+    on a solid the inward ray meets the far side. Exact over all pairs, in chunks, from
+    two float32 products per chunk (|q - p|² = |q|² + |p|² - 2 q·p, along = q·n - p·n):
+    9M pairs of a 3,000-point cloud in ~30 ms.
 
     Parameters
     ----------
@@ -181,40 +183,26 @@ def free_lengths(points: ArrayLike, normals: ArrayLike, lateral_m: float | None 
     -------
     plus, minus : (N,) metres, ``inf`` where nothing blocks
     """
-    from scipy.spatial import cKDTree
-
     pts = np.asarray(points, np.float64)
-    nrm = np.asarray(normals, np.float64)
     if lateral_m is None:
-        d, _ = cKDTree(pts).query(pts, k=2)
-        lateral_m = 1.5 * float(np.median(d[:, 1]))
-    return free_lengths_of(pts, nrm, np.arange(len(pts)), lateral_m, min_along_m, chunk)
+        from scipy.spatial import cKDTree
 
-
-def free_lengths_of(points: NDArray[np.float64], normals: NDArray[np.float64],
-                    probe: NDArray[np.int64], lateral_m: float, min_along_m: float = 0.0015,
-                    chunk: int = 256) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`free_lengths` of the points ``probe`` only (blockers: the whole cloud).
-
-    Pairwise terms from two float32 products per chunk (|q - p|² = |q|² + |p|² - 2 q·p,
-    along = q·n - p·n): 9M pairs of a 3,000-point cloud in ~30 ms instead of ~250 ms
-    for the (c, N, 3) differences.
-    """
-    q = torch.as_tensor(points, dtype=torch.float32)
+        lateral_m = 1.5 * float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+    q = torch.as_tensor(pts, dtype=torch.float32)
+    nrm = torch.as_tensor(np.asarray(normals), dtype=torch.float32)
     q2 = q.square().sum(1)
-    plus = np.full(len(probe), np.inf)
-    minus = np.full(len(probe), np.inf)
+    plus = np.full(len(pts), np.inf)
+    minus = np.full(len(pts), np.inf)
     inf = torch.tensor(float("inf"))
-    for start in range(0, len(probe), max(chunk, 1024)):
-        sel = torch.as_tensor(probe[start:start + max(chunk, 1024)])
-        p, n = q[sel], torch.as_tensor(normals[sel.numpy()], dtype=torch.float32)
+    for start in range(0, len(pts), chunk):
+        p, n = q[start:start + chunk], nrm[start:start + chunk]
         along = n @ q.T - (p * n).sum(1, keepdim=True)  # (c, N)
-        dist2 = q2[None, :] + q2[sel][:, None] - 2.0 * (p @ q.T)
+        dist2 = q2[None, :] + q2[start:start + chunk, None] - 2.0 * (p @ q.T)
         near = (dist2 - along.square()) < lateral_m ** 2
-        ahead = torch.where(near & (along > min_along_m), along, inf).amin(1)
-        behind = torch.where(near & (along < -min_along_m), -along, inf).amin(1)
-        plus[start:start + len(sel)] = ahead.double().numpy()
-        minus[start:start + len(sel)] = behind.double().numpy()
+        plus[start:start + chunk] = torch.where(near & (along > min_along_m), along,
+                                                inf).amin(1).double().numpy()
+        minus[start:start + chunk] = torch.where(near & (along < -min_along_m), -along,
+                                                 inf).amin(1).double().numpy()
     return plus, minus
 
 
@@ -236,15 +224,13 @@ def orient_normals(points: ArrayLike, normals: ArrayLike,
     nrm = np.asarray(normals, np.float64).copy()
     outward = pts - pts.mean(0)
     sign = np.where((outward * nrm).sum(1) < 0, -1.0, 1.0)
-    # Visibility first: the outward side sees at least twice as far (see free_lengths),
-    # measured on every 4th point against the whole cloud.
+    # Visibility first: the outward side sees at least twice as far (see free_lengths).
     from scipy.spatial import cKDTree
 
-    probe = np.arange(len(pts))
-    spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
-    plus, minus = free_lengths_of(pts, nrm, probe, 1.5 * spacing)
-    seen = np.zeros(len(pts))
-    seen[probe] = np.where(plus > 2 * minus, 1.0, np.where(minus > 2 * plus, -1.0, 0.0))
+    k = min(16, len(pts))
+    dist, idx = cKDTree(pts).query(pts, k=k)  # also the neighbour vote's, below
+    plus, minus = free_lengths(pts, nrm, 1.5 * float(np.median(dist[:, min(1, k - 1)])))
+    seen = np.where(plus > 2 * minus, 1.0, np.where(minus > 2 * plus, -1.0, 0.0))
     if object_sdf is not None:
         both = np.concatenate([pts + offset_m * nrm, pts - offset_m * nrm])
         values = np.asarray(object_sdf(both), np.float64)  # type: ignore[operator]
@@ -255,8 +241,6 @@ def orient_normals(points: ArrayLike, normals: ArrayLike,
     # Points that could not tell take the majority of the neighbours that could, on the
     # same sheet of surface (nearly in the point's tangent plane, so not the far face of
     # a thin wall); with none, the network's or the centroid's sign above.
-    k = min(16, len(pts))
-    _, idx = cKDTree(pts).query(pts, k=k)
     rel = pts[idx] - pts[:, None, :]
     off_plane = np.abs(np.einsum("nkd,nd->nk", rel, nrm))
     same_sheet = off_plane < 0.12 * np.linalg.norm(rel, axis=2) + 0.0005
@@ -332,12 +316,12 @@ def push_out(vertices: torch.Tensor, object_sdf: object, iters: int = 3,
 
             lo = torch.zeros(len(base), dtype=base.dtype)
             hi = depth.amax(1) + margin_m
+            ok = clear(hi)
             for _ in range(4):  # grow the upper end until it clears
-                ok = clear(hi)
                 if bool(ok.all()):
                     break
                 hi = torch.where(ok, hi, 2 * hi)
-            ok = clear(hi)
+                ok = clear(hi)
             for _ in range(max(1, int(search_steps))):
                 mid = 0.5 * (lo + hi)
                 good = clear(mid)
@@ -364,7 +348,7 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
     Returns
     -------
     params : HandParameters, refined (B, ·)
-    energy : (B,) final energy
+    energy : (B,) energy at the end of the optimisation (before the snap to contact)
     """
     cfg = config or RefineConfig()
     start = params.detach()

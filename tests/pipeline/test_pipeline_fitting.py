@@ -115,19 +115,10 @@ def test_refinement_undoes_a_hand_sunk_3_cm() -> None:
 
 def test_refinement_removes_penetration_and_keeps_contact() -> None:
     """A hand pressed 5 mm into a box: refinement leaves < 1 mm depth and stays in contact."""
-    hand = load_hand_model()
-    pose = hand.hands_mean[None].clone()
-    orient = torch.tensor([[np.pi / 2, 0.0, 0.0]])  # palm (rest -y) facing -z
+    hand, params, box, grid = _hand_in_box(0.005)
     with torch.no_grad():
-        v = hand(orient, pose).vertices[0].numpy()
-    box = trimesh.creation.box(extents=(0.3, 0.3, 0.1))
-    top = 0.05
-    # the lowest hand point 5 mm below the top face of the box
-    transl = torch.tensor([[-v[:, 0].mean(), -v[:, 1].mean(), top - v[:, 2].min() - 0.005]])
-    params = HandParameters(orient, pose, torch.zeros(1, 10), transl.float())
-    grid = SDFGrid.from_mesh(np.asarray(box.vertices), np.asarray(box.faces), resolution=48)
-    with torch.no_grad():
-        before_v = hand(orient, pose, torch.zeros(1, 10), transl).vertices[0].numpy()
+        before_v = hand(params.global_orient, params.hand_pose, params.betas,
+                        params.transl).vertices[0].numpy()
     refined, _ = refine_hands(hand, params, grid)
     with torch.no_grad():
         after_v = hand(refined.global_orient, refined.hand_pose, refined.betas,

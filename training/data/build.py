@@ -211,7 +211,6 @@ class ObjectWorker:
         self._renderer = None
         # Why candidates were dropped, counted over this worker's objects (diagnostics).
         self.rejections: Counter[str] = Counter()
-        self.rejected_displacements: list[float] = []
 
     def renderer(self):
         if self._renderer is None:
@@ -293,7 +292,6 @@ class ObjectWorker:
                     sim = world.displacement(v, hand.faces).displacement_cm
                     if sim > p.max_displacement_cm:
                         self.rejections["simulation"] += 1
-                        self.rejected_displacements.append(sim)
                         continue
                     depth = penetration_depth_cm(v, hand.faces, ov, of, object_solid=solid)
                     if depth > p.max_depth_cm:

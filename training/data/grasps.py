@@ -416,8 +416,7 @@ class GraspSynthesizer:
                 att = torch.where(zd < reach, zd.square(), reach * (2 * zd - reach))
                 att = (att * act).sum(dim=1)
                 return (cfg.w_contact * att
-                        + cfg.w_penetration * (torch.relu(-sdf_v).square()
-                                               * self.penetration_weight).sum(dim=1)
+                        + cfg.w_penetration * E.penetration_energy(sdf_v, self.penetration_weight)
                         + cfg.w_limits * E.joint_limit_penalty(p.hand_pose, self.axes, self.limits)
                         + cfg.w_prior * E.pose_prior(p.hand_pose, hands_mean, comps)
                         + cfg.w_shape * E.shape_prior(p.betas)
