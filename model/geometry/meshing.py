@@ -559,6 +559,7 @@ def extract_mesh(
     keep_largest: bool = True,
     lipschitz: float = 1.0,
     first_stage_resolution: int | None = None,
+    first_stage_initial_resolution: int | None = None,
 ) -> MeshResult:
     """Extract the ``level`` set of a field as a triangle mesh.
 
@@ -609,6 +610,12 @@ def extract_mesh(
         paper). A coarser first stage (e.g. 64) finds nearly the same cube — padded by
         one of its cells — for a fraction of the queries; the second stage keeps
         ``resolution``.
+    first_stage_initial_resolution : int, optional
+        Adaptive two-stage mode: cells per axis of the first stage's start grid (default:
+        ``initial_resolution``). The first stage only bounds the negative points, so it may
+        start coarser (e.g. 16) when its box is already tight around the surface; the
+        second stage's start grid stays as fine as ``initial_resolution`` cells over the
+        first-stage box, which is what keeps thin parts.
 
     Returns
     -------
@@ -663,7 +670,15 @@ def extract_mesh(
         res1 = max(int(first_stage_resolution), initial_resolution + 1)
         levels1 = max(0, math.ceil(math.log2((res1 - 1) / initial_resolution)))
         n_cells1, stride1 = initial_resolution << levels1, 1 << levels1
-    values, spacing, cells = sample(lo, hi, stride1, res1, n_cells1)
+    # The thin-part reference spacing: the start grid of initial_resolution cells over the
+    # first-stage box. The second stage's start grid is never coarser than it.
+    coarse_spacing = stride1 * float(np.max(hi - lo)) / (res1 - 1)
+    start1 = stride1
+    if mode == "adaptive" and two_stage and first_stage_initial_resolution is not None:
+        while (n_cells1 // (start1 * 2) >= first_stage_initial_resolution
+               and n_cells1 % (start1 * 2) == 0):
+            start1 *= 2
+    values, spacing, cells = sample(lo, hi, start1, res1, n_cells1)
     origin = lo
     timings["stage1"] = time.perf_counter() - start
 
@@ -680,7 +695,6 @@ def extract_mesh(
             # The cube is smaller than the scene box, so its start grid may take
             # fewer cells and still be no coarser than the first stage's (32³ over
             # the scene), which is what keeps thin parts; at least 8 cells a side.
-            coarse_spacing = stride1 * float(spacing.max())
             cube_spacing = float(np.max(box[1] - box[0])) / (resolution - 1)
             stride = first_stride
             while stride * 2 * cube_spacing <= coarse_spacing and n_cells // (stride * 2) >= 8:

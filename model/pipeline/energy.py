@@ -297,3 +297,50 @@ def capsule_penetration(points: torch.Tensor, seg_a: torch.Tensor, seg_b: torch.
     """
     depth = torch.relu(radii - point_segment_distance(points, seg_a, seg_b))
     return depth.square().sum(dim=(1, 2))
+
+
+FINGER_JOINTS: dict[int, tuple[int, int, int]] = {
+    1: (13, 14, 15), 2: (1, 2, 3), 3: (4, 5, 6), 4: (10, 11, 12), 5: (7, 8, 9)}
+"""Hand part (1 thumb ... 5 pinky) -> its three joints (1-based, MANO's 15-joint order)."""
+
+
+def squeeze_fingers(hand: torch.nn.Module, params: HandParameters, sdf: SDFFn,
+                    step_rad: float, rounds: int, reach_m: float, depth_m: float) -> int:
+    """GraspIt-style squeeze: flex each finger near the object until it presses (in place).
+
+    Touching contacts carry no friction in simulation. In each round, every finger whose
+    closest vertex is within ``reach_m`` of the surface but not yet ``depth_m`` inside
+    has its three joints flexed by ``step_rad`` about their flexion axes; at most
+    ``rounds`` rounds, stopping early once no finger moves.
+
+    Parameters
+    ----------
+    hand : HandModel (``joint_axes`` and ``vertex_parts`` needed)
+    params : HandParameters (B, ·); ``hand_pose`` is updated in place
+    sdf : ``(B, V, 3) metres -> (B, V)`` object signed distance, metres
+
+    Returns
+    -------
+    rounds : the number of rounds that moved a finger
+    """
+    flex = torch.as_tensor(hand.joint_axes[:, 0], dtype=torch.float32)  # (15, 3)
+    parts = torch.as_tensor(hand.vertex_parts)
+    done = 0
+    with torch.no_grad():
+        for _ in range(rounds):
+            out = hand(params.global_orient, params.hand_pose, params.betas, params.transl)
+            sdf_v = sdf(out.vertices)
+            moved = False
+            pose = params.hand_pose.reshape(-1, 15, 3)
+            for part, joints in FINGER_JOINTS.items():
+                closest = sdf_v[:, parts == part].amin(dim=1)
+                press = (closest < reach_m) & (closest > -depth_m)
+                if bool(press.any()):
+                    moved = True
+                    for j in joints:
+                        pose[:, j - 1] += step_rad * press[:, None] * flex[j - 1]
+            params.hand_pose = pose.reshape(-1, 45)
+            if not moved:
+                break
+            done += 1
+    return done

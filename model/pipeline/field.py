@@ -50,6 +50,12 @@ class _BranchEvaluator:
     matmuls, this keeps the query coordinates out of bfloat16, whose 8-bit mantissa would
     quantise GF coordinates to ~2⁻⁸ relative (about 0.6 mm at 0.5 GF units) and leave
     steps in the extracted surface. Same outputs as ``branch(points, latent)`` in fp32.
+
+    With ``bf16`` the hidden weights are cast once and each hidden layer runs as oneDNN's
+    fused linear + ReLU (:func:`_fused_linear_relu`): the same values as autocast's
+    ``linear`` then ``relu_``, 1.4x the queries per second on this CPU (measured with
+    ``scripts/bench_decoder.py``), because autocast re-casts every weight on every call
+    and the separate ReLU pass over bfloat16 activations costs as much as half the matmul.
     """
 
     def __init__(self, branch: torch.nn.Module, latent: torch.Tensor, bf16: bool) -> None:
@@ -74,6 +80,17 @@ class _BranchEvaluator:
                 self.skip_const = (z @ ws[:, hidden:hidden + d].T
                                    + self.weights[self.skip][1].float())
                 self.both_xyz = torch.cat([self.first_xyz, self.skip_xyz], dim=1).contiguous()
+            # bfloat16 copies for the fused path (heads included), made once per latent.
+            self.fused = bf16 and _fused_linear_relu_ok()
+            if self.fused:
+                bf = torch.bfloat16
+                self.weights_bf16 = [(w.to(bf), b.to(bf)) for w, b in self.weights]
+                if self.skip > 0:
+                    self.skip_hidden_bf16_t = self.skip_hidden.to(bf).T.contiguous()
+                self.heads_bf16 = [
+                    None if head is None else (head.weight.detach().to(bf),
+                                               head.bias.detach().to(bf))
+                    for head in (branch.sdf_head, branch.part_head)]
 
     def __call__(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None."""
@@ -82,6 +99,8 @@ class _BranchEvaluator:
         # Both fp32 matmuls of the point features (first layer and skip layer) in one.
         xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
         x = torch.relu_(xyz[:, :width] + self.first_const)
+        if self.fused:
+            return self._fused_hidden(x, xyz[:, width:])
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             for i in range(1, len(self.weights)):
                 w, b = self.weights[i]
@@ -93,6 +112,51 @@ class _BranchEvaluator:
             sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x).float())
             parts = None if self.branch.part_head is None else self.branch.part_head(x).float()
         return sdf, parts
+
+    def _fused_hidden(self, x: torch.Tensor, skip_xyz: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Hidden layers and heads in bfloat16 from the fp32 first-layer output ``x``."""
+        bf = torch.bfloat16
+        x = x.to(bf)
+        for i in range(1, len(self.weights_bf16)):
+            w, b = self.weights_bf16[i]
+            if i == self.skip:  # the latent and xyz shares stay fp32, as under autocast
+                pre = torch.mm(x, self.skip_hidden_bf16_t).float()
+                x = torch.relu_(pre + skip_xyz + self.skip_const).to(bf)
+            else:
+                x = _fused_linear_relu(x, w, b)
+        sdf_head, part_head = self.heads_bf16
+        assert sdf_head is not None
+        sdf = self.branch.sdf_scale * torch.tanh(
+            torch.nn.functional.linear(x, *sdf_head).float())
+        parts = None if part_head is None else torch.nn.functional.linear(x, *part_head).float()
+        return sdf, parts
+
+
+def _fused_linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor
+                       ) -> torch.Tensor:
+    """``relu(x @ weight.T + bias)`` as one oneDNN call (bfloat16 CPU tensors)."""
+    return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
+
+
+_FUSED_OK: bool | None = None
+
+
+def _fused_linear_relu_ok() -> bool:
+    """Whether this torch build has oneDNN's fused linear (checked once against
+    ``linear`` + ``relu``); the evaluator falls back to autocast without it."""
+    global _FUSED_OK
+    if _FUSED_OK is None:
+        try:
+            g = torch.Generator().manual_seed(0)
+            x, w, b = (torch.randn(*shape, generator=g).to(torch.bfloat16)
+                       for shape in ((8, 16), (4, 16), (4,)))
+            ref = torch.nn.functional.linear(x, w, b).relu()
+            _FUSED_OK = bool(torch.allclose(_fused_linear_relu(x, w, b).float(), ref.float(),
+                                            atol=1e-2, rtol=1e-2))
+        except (AttributeError, RuntimeError, NotImplementedError):
+            _FUSED_OK = False
+    return _FUSED_OK
 
 
 def latent_hand_frame(net: torch.nn.Module, latent: torch.Tensor
@@ -294,11 +358,13 @@ def hand_frame_bounds(net: torch.nn.Module, latent: torch.Tensor,
 def extract_hand_mesh(field: LatentField, bounds: tuple[NDArray[np.float64], NDArray[np.float64]],
                       mode: Literal["adaptive", "dense"] = "adaptive", resolution: int = 128,
                       initial_resolution: int = 32, lipschitz: float = 1.0,
-                      first_stage_resolution: int | None = None) -> MeshResult:
+                      first_stage_resolution: int | None = None,
+                      first_stage_initial_resolution: int | None = None) -> MeshResult:
     """The hand surface of one latent (GF frame); see :func:`extract_mesh`."""
     return extract_mesh(field.sdf("hand_sdf"), bounds, mode=mode, resolution=resolution,
                         initial_resolution=initial_resolution, chunk_size=field.chunk_size,
-                        lipschitz=lipschitz, first_stage_resolution=first_stage_resolution)
+                        lipschitz=lipschitz, first_stage_resolution=first_stage_resolution,
+                        first_stage_initial_resolution=first_stage_initial_resolution)
 
 
 def vertex_parts(field: LatentField, vertices_gf: NDArray[np.floating],

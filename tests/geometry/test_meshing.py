@@ -175,3 +175,14 @@ def test_coarse_first_stage_finds_the_same_cube_for_fewer_queries(shape):
     assert coarse.num_queries < full.num_queries, (coarse.num_queries, full.num_queries)
     assert chamfer_cm2(dense.vertices, coarse.vertices) <= 0.01
     assert coarse.timings["stage2"] > 0
+
+
+@pytest.mark.parametrize("shape", [sphere, hand], ids=lambda f: f.__name__)
+def test_coarser_first_stage_start_keeps_the_mesh_for_fewer_queries(shape):
+    """first_stage_initial_resolution=16: the first stage starts from 17³ points instead of
+    33³; the second stage's start grid is unchanged, so the mesh is the same."""
+    ref = extract_mesh(shape, resolution=128, first_stage_resolution=64)
+    coarse = extract_mesh(shape, resolution=128, first_stage_resolution=64,
+                          first_stage_initial_resolution=16)
+    assert coarse.num_queries < ref.num_queries, (coarse.num_queries, ref.num_queries)
+    assert chamfer_cm2(ref.vertices, coarse.vertices) <= 1e-4

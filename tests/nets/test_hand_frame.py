@@ -88,6 +88,29 @@ def test_fast_field_path_matches_decoder_for_hand_frame_fields() -> None:
         np.testing.assert_allclose(fast.part_logits, slow.part_logits, atol=1e-5)
 
 
+def test_fused_bf16_path_matches_autocast() -> None:
+    """The fused oneDNN linear + ReLU path gives autocast's values (both branch layouts)."""
+    from model.pipeline.field import _BranchEvaluator, _fused_linear_relu_ok
+
+    if not _fused_linear_relu_ok():  # this torch build has no fused linear: nothing to compare
+        return
+    for branches in (1, 2):
+        cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches}}
+        torch.manual_seed(branches)
+        net = GraspingFieldVAE.from_config(cfg).eval()
+        latent = net.sample_latent(net.encode_object(torch.randn(1, 64, 3)), 1, seed=0)[0]
+        branch = net.decoder.branch if branches == 1 else net.decoder.hand
+        feats = torch.randn(500, 3 * branch.point_sets, generator=torch.Generator().manual_seed(3))
+        fused = _BranchEvaluator(branch, latent.reshape(1, -1), bf16=True)
+        auto = _BranchEvaluator(branch, latent.reshape(1, -1), bf16=True)
+        auto.fused = False
+        assert fused.fused
+        with torch.no_grad():
+            (s1, p1), (s2, p2) = fused(feats), auto(feats)
+        torch.testing.assert_close(s1, s2, atol=1e-3 * branch.sdf_scale, rtol=0)
+        torch.testing.assert_close(p1, p2, atol=2e-2, rtol=2e-2)
+
+
 def test_hand_frame_bounds_place_the_local_hand_box() -> None:
     from model.geometry.frames import GF_SCALE
     from model.pipeline.field import HAND_BOX_LOCAL_M, hand_frame_bounds

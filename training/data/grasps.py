@@ -294,34 +294,14 @@ class GraspSynthesizer:
                 params.transl += shift[:, None] * normals
 
     def _squeeze(self, params: E.HandParameters, sdf: SDFGrid) -> None:
-        """GraspIt-style squeeze: flex each finger near the object until it presses.
+        """GraspIt-style squeeze (:func:`model.pipeline.energy.squeeze_fingers`).
 
-        Touching contacts carry no friction in simulation; each finger whose
-        closest point is within ``squeeze_reach_m`` of the surface is flexed
-        (all three joints) by ``squeeze_step_rad`` per round until it is
-        ``squeeze_depth_m`` inside, for at most ``squeeze_rounds`` rounds.
-        Closing fingers that stopped short (up to 2 cm) as well as touching
-        ones turned a fifth more candidates into accepted grasps.
+        Closing fingers that stopped short (up to 2 cm) as well as touching ones turned a
+        fifth more candidates into accepted grasps.
         """
         cfg = self.cfg
-        flex = torch.as_tensor(self.hand.joint_axes[:, 0], dtype=torch.float32)  # (15, 3)
-        parts = torch.as_tensor(self.hand.vertex_parts)
-        finger_joints = {1: (13, 14, 15), 2: (1, 2, 3), 3: (4, 5, 6), 4: (10, 11, 12), 5: (7, 8, 9)}
-        for _ in range(cfg.squeeze_rounds):
-            out = self.hand(params.global_orient, params.hand_pose, params.betas, params.transl)
-            sdf_v = sdf(out.vertices)
-            moved = False
-            pose = params.hand_pose.reshape(-1, 15, 3)
-            for part, joints in finger_joints.items():
-                closest = sdf_v[:, parts == part].amin(dim=1)
-                press = (closest < cfg.squeeze_reach_m) & (closest > -cfg.squeeze_depth_m)
-                if bool(press.any()):
-                    moved = True
-                    for j in joints:
-                        pose[:, j - 1] += cfg.squeeze_step_rad * press[:, None] * flex[j - 1]
-            params.hand_pose = pose.reshape(-1, 45)
-            if not moved:
-                break
+        E.squeeze_fingers(self.hand, params, sdf, cfg.squeeze_step_rad, cfg.squeeze_rounds,
+                          cfg.squeeze_reach_m, cfg.squeeze_depth_m)
 
     # ------------------------------------------------------------------ optimise
     def _halve(self, score: np.ndarray, types: list[str], n: int) -> np.ndarray:
