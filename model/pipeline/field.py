@@ -51,11 +51,13 @@ class _BranchEvaluator:
     quantise GF coordinates to ~2⁻⁸ relative (about 0.6 mm at 0.5 GF units) and leave
     steps in the extracted surface. Same outputs as ``branch(points, latent)`` in fp32.
 
-    With ``bf16`` the hidden weights are cast once and each hidden layer runs as oneDNN's
-    fused linear + ReLU (:func:`_fused_linear_relu`): the same values as autocast's
-    ``linear`` then ``relu_``, 1.4x the queries per second on this CPU (measured with
-    ``scripts/bench_decoder.py``), because autocast re-casts every weight on every call
-    and the separate ReLU pass over bfloat16 activations costs as much as half the matmul.
+    With ``bf16`` (the fused path) the weights are cast once, each hidden layer runs as
+    oneDNN's fused linear + ReLU (:func:`_fused_linear_relu`; autocast re-casts every
+    weight on every call, and a separate ReLU pass over bfloat16 activations costs half
+    the matmul), and the first layer is one bfloat16 matmul with the coordinates split
+    into high and low parts (the fp32 matmul of 111 features was 30 % of the time).
+    Measured with ``scripts/bench_decoder.py``: 1.6x autocast's queries per second on
+    this CPU, largest hand-SDF difference to fp32 3.8e-4 GF units (autocast: 3.0e-4).
     """
 
     def __init__(self, branch: torch.nn.Module, latent: torch.Tensor, bf16: bool) -> None:
@@ -84,6 +86,18 @@ class _BranchEvaluator:
             self.fused = bf16 and _fused_linear_relu_ok()
             if self.fused:
                 bf = torch.bfloat16
+                # First layer (and the skip layer's xyz share) as one bfloat16 matmul. The
+                # raw coordinates and their weights are split into high and low bfloat16
+                # parts (x·w ≈ x_hi·w_hi + x_lo·w_hi + x_hi·w_lo), which keeps ~16 bits
+                # of the coordinates: no steps in the surface; the Fourier features are
+                # bounded and take one bfloat16 each.
+                both = self.both_xyz if self.skip > 0 else self.first_xyz
+                self.raw_dim = 3 * int(getattr(branch, "point_sets", 1))
+                w_raw = both[:self.raw_dim]
+                w_hi = w_raw.to(bf)
+                w_lo = (w_raw - w_hi.float()).to(bf)
+                self.first_bf16 = torch.cat([w_hi, w_hi, w_lo, both[self.raw_dim:].to(bf)]
+                                            ).contiguous()
                 self.weights_bf16 = [(w.to(bf), b.to(bf)) for w, b in self.weights]
                 if self.skip > 0:
                     self.skip_hidden_bf16_t = self.skip_hidden.to(bf).T.contiguous()
@@ -96,11 +110,18 @@ class _BranchEvaluator:
         """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None."""
         feats = self.encode(points.float())
         width = self.first_xyz.shape[1]
+        if self.fused:
+            bf = torch.bfloat16
+            raw = feats[:, :self.raw_dim]
+            hi = raw.to(bf)
+            lo = (raw - hi.float()).to(bf)
+            packed = torch.cat([hi, lo, hi, feats[:, self.raw_dim:].to(bf)], dim=1)
+            xyz = torch.mm(packed, self.first_bf16).float()
+            x = torch.relu_(xyz[:, :width] + self.first_const)
+            return self._fused_hidden(x, xyz[:, width:])
         # Both fp32 matmuls of the point features (first layer and skip layer) in one.
         xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
         x = torch.relu_(xyz[:, :width] + self.first_const)
-        if self.fused:
-            return self._fused_hidden(x, xyz[:, width:])
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             for i in range(1, len(self.weights)):
                 w, b = self.weights[i]

@@ -88,8 +88,9 @@ def test_fast_field_path_matches_decoder_for_hand_frame_fields() -> None:
         np.testing.assert_allclose(fast.part_logits, slow.part_logits, atol=1e-5)
 
 
-def test_fused_bf16_path_matches_autocast() -> None:
-    """The fused oneDNN linear + ReLU path gives autocast's values (both branch layouts)."""
+def test_fused_bf16_path_is_as_close_to_fp32_as_autocast() -> None:
+    """The fused path (oneDNN linear + ReLU, bf16 first layer with hi/lo coordinates) stays
+    as close to the fp32 evaluator as autocast does (both branch layouts)."""
     from model.pipeline.field import _BranchEvaluator, _fused_linear_relu_ok
 
     if not _fused_linear_relu_ok():  # this torch build has no fused linear: nothing to compare
@@ -100,15 +101,21 @@ def test_fused_bf16_path_matches_autocast() -> None:
         net = GraspingFieldVAE.from_config(cfg).eval()
         latent = net.sample_latent(net.encode_object(torch.randn(1, 64, 3)), 1, seed=0)[0]
         branch = net.decoder.branch if branches == 1 else net.decoder.hand
-        feats = torch.randn(500, 3 * branch.point_sets, generator=torch.Generator().manual_seed(3))
-        fused = _BranchEvaluator(branch, latent.reshape(1, -1), bf16=True)
-        auto = _BranchEvaluator(branch, latent.reshape(1, -1), bf16=True)
+        feats = torch.randn(2000, 3 * branch.point_sets,
+                            generator=torch.Generator().manual_seed(3)) * 0.3
+        z = latent.detach().reshape(1, -1)
+        fused = _BranchEvaluator(branch, z, bf16=True)
+        auto = _BranchEvaluator(branch, z, bf16=True)
         auto.fused = False
-        assert fused.fused
+        fp32 = _BranchEvaluator(branch, z, bf16=False)
+        assert fused.fused and not fp32.fused
         with torch.no_grad():
-            (s1, p1), (s2, p2) = fused(feats), auto(feats)
-        torch.testing.assert_close(s1, s2, atol=1e-3 * branch.sdf_scale, rtol=0)
-        torch.testing.assert_close(p1, p2, atol=2e-2, rtol=2e-2)
+            (s1, p1), (s2, _), (s0, p0) = fused(feats), auto(feats), fp32(feats)
+        err_fused = float((s1 - s0).abs().max())
+        err_auto = float((s2 - s0).abs().max())
+        assert err_fused <= 2.0 * err_auto + 1e-5, (err_fused, err_auto)
+        assert err_fused <= 5e-3 * branch.sdf_scale
+        assert float((p1.argmax(1) == p0.argmax(1)).float().mean()) >= 0.97
 
 
 def test_hand_frame_bounds_place_the_local_hand_box() -> None:
