@@ -128,53 +128,77 @@ class PartTargets:
             present.append(mask.any(1))
         return torch.stack(cents, 1), torch.stack(present, 1)
 
+    def packed(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """All parts in one padded layout, for :meth:`chamfer` (built once).
+
+        Returns
+        -------
+        vertex_index : (6, V) long, each part's model vertices (padded with 0)
+        vertex_mask : (6, V) bool, real entries of ``vertex_index``
+        points : (B, 6, N, 3) target points per part (padded with 0)
+        mask : (B, 6, N) bool, real target points
+        """
+        if not hasattr(self, "_packed"):
+            width_v = max(1, max(len(i) for i in self.vertex_index))
+            vidx = torch.zeros(NUM_PARTS, width_v, dtype=torch.long)
+            vmask = torch.zeros(NUM_PARTS, width_v, dtype=torch.bool)
+            for p, index in enumerate(self.vertex_index):
+                vidx[p, :len(index)] = index
+                vmask[p, :len(index)] = True
+            width_n = max(p.shape[1] for p in self.points)
+            batch = self.points[0].shape[0]
+            pts = torch.zeros(batch, NUM_PARTS, width_n, 3)
+            mask = torch.zeros(batch, NUM_PARTS, width_n, dtype=torch.bool)
+            for p, (part_pts, part_mask) in enumerate(zip(self.points, self.masks, strict=True)):
+                pts[:, p, :part_pts.shape[1]] = part_pts
+                mask[:, p, :part_mask.shape[1]] = part_mask
+            # A part counts for a grasp when it has targets and the model has vertices there.
+            mask &= vmask.any(1)[None, :, None]
+            self._packed = (vidx, vmask, pts, mask)
+        return self._packed
+
     def chamfer(self, vertices: torch.Tensor, refresh: bool = True
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-part symmetric Chamfer (B,) m² and mean one-way target→hand distance (B,) m.
+
+        The Chamfer averages, over the parts that have targets, the mean squared distance
+        of each target point to the nearest model vertex of its part plus that of each
+        model vertex of the part to the nearest target of the part. All parts are handled
+        at once in a padded layout (:meth:`packed`): the step cost of a batch-1 fit is
+        mostly per-op overhead, which a loop over six parts multiplied.
 
         ``refresh=False`` reuses the nearest-neighbour matches of the last refreshed call
         (ICP-style; the matches change little between small optimiser steps, and finding
         them is most of the cost).
         """
+        vidx, vmask, pts, mask = self.packed()
+        batch = vertices.shape[0]
+        model_pts = vertices[:, vidx.reshape(-1)].reshape(batch, NUM_PARTS, -1, 3)
         if refresh or not hasattr(self, "_matches"):
-            self._matches: list[tuple[torch.Tensor, torch.Tensor] | None] = []
-            refresh = True
-        total = torch.zeros(vertices.shape[0], dtype=vertices.dtype)
-        count = torch.zeros_like(total)
-        one_way = torch.zeros_like(total)
-        n_points = torch.zeros_like(total)
-        for part, (index, pts, mask) in enumerate(zip(self.vertex_index, self.points,
-                                                      self.masks, strict=True)):
-            if len(index) == 0 or not bool(mask.any()):
-                if refresh:
-                    self._matches.append(None)
-                continue
-            model_pts = vertices[:, index]
-            # Nearest neighbours without autograd (the (B, N_p, V_p) distance matrix is the
-            # cost), then differentiable distances of the matched pairs only: the gradient
-            # of a min is the gradient of its argmin term, so this is exact and ~20x faster.
-            if refresh:
-                with torch.no_grad():
-                    dist = torch.cdist(pts, model_pts)
-                    to_model = dist.min(dim=2).indices  # (B, N_p)
-                    if not bool(mask.all()):
-                        dist = dist.masked_fill(~mask[:, :, None], float("inf"))
-                    to_target = dist.min(dim=1).indices  # (B, V_p)
-                self._matches.append((to_model, to_target))
-            else:
-                to_model, to_target = self._matches[part]  # type: ignore[misc]
-            m = mask.to(vertices.dtype)
-            matched = torch.gather(model_pts, 1, to_model[..., None].expand(-1, -1, 3))
-            near = (pts - matched).square().sum(-1)
-            forward = (near * m).sum(1) / m.sum(1).clamp_min(1.0)
-            matched_t = torch.gather(pts, 1, to_target[..., None].expand(-1, -1, 3))
-            backward = (model_pts - matched_t).square().sum(-1)
-            present = mask.any(1).to(vertices.dtype)
-            total = total + present * (forward + backward.mean(1))
-            count = count + present
-            one_way = one_way + ((near.detach() + 1e-12).sqrt() * m).sum(1)
-            n_points = n_points + m.sum(1)
-        return total / count.clamp_min(1.0), one_way / n_points.clamp_min(1.0)
+            # Nearest neighbours without autograd (the distance matrix is the cost), then
+            # differentiable distances of the matched pairs only: the gradient of a min
+            # is the gradient of its argmin term, so this is exact and ~20x faster.
+            with torch.no_grad():
+                dist = torch.cdist(pts, model_pts)  # (B, 6, N, V)
+                to_model = dist.masked_fill(~vmask[None, :, None, :], float("inf")
+                                            ).argmin(dim=3)  # (B, 6, N)
+                to_target = dist.masked_fill(~mask[..., None], float("inf")
+                                             ).argmin(dim=2)  # (B, 6, V)
+            self._matches = (to_model, to_target)
+        to_model, to_target = self._matches
+        m = mask.to(vertices.dtype)
+        vm = vmask.to(vertices.dtype)[None]
+        matched = torch.gather(model_pts, 2, to_model[..., None].expand(-1, -1, -1, 3))
+        near = (pts - matched).square().sum(-1)  # (B, 6, N)
+        n_part = m.sum(2)
+        forward = (near * m).sum(2) / n_part.clamp_min(1.0)
+        matched_t = torch.gather(pts, 2, to_target[..., None].expand(-1, -1, -1, 3))
+        backward = ((model_pts - matched_t).square().sum(-1) * vm).sum(2) / vm.sum(2).clamp_min(1.0)
+        present = (n_part > 0).to(vertices.dtype)  # (B, 6)
+        total = (present * (forward + backward)).sum(1)
+        one_way = ((near.detach() + 1e-12).sqrt() * m).sum((1, 2))
+        return (total / present.sum(1).clamp_min(1.0),
+                one_way / n_part.sum(1).clamp_min(1.0))
 
 
 def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor
