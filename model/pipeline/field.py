@@ -55,9 +55,10 @@ class _BranchEvaluator:
     oneDNN's fused linear + ReLU (:func:`_fused_linear_relu`; autocast re-casts every
     weight on every call, and a separate ReLU pass over bfloat16 activations costs half
     the matmul), and the first layer is one bfloat16 matmul with the coordinates split
-    into high and low parts (the fp32 matmul of 111 features was 30 % of the time).
-    Measured with ``scripts/bench_decoder.py``: 1.6x autocast's queries per second on
-    this CPU, largest hand-SDF difference to fp32 3.8e-4 GF units (autocast: 3.0e-4).
+    into high and low parts (the fp32 matmul of 111 features was 30 % of the time), and
+    every activation stays bfloat16 (no fp32 round trips for the bias and skip adds).
+    Measured with ``scripts/bench_decoder.py``: 1.3-1.6x autocast's queries per second on
+    this CPU, largest hand-SDF difference to fp32 4.1e-4 GF units (autocast: 3.0-4.0e-4).
     """
 
     def __init__(self, branch: torch.nn.Module, latent: torch.Tensor, bf16: bool) -> None:
@@ -98,9 +99,11 @@ class _BranchEvaluator:
                 w_lo = (w_raw - w_hi.float()).to(bf)
                 self.first_bf16 = torch.cat([w_hi, w_hi, w_lo, both[self.raw_dim:].to(bf)]
                                             ).contiguous()
+                self.first_const_bf16 = self.first_const.to(bf)
                 self.weights_bf16 = [(w.to(bf), b.to(bf)) for w, b in self.weights]
                 if self.skip > 0:
                     self.skip_hidden_bf16_t = self.skip_hidden.to(bf).T.contiguous()
+                    self.skip_const_bf16 = self.skip_const.to(bf)
                 self.heads_bf16 = [
                     None if head is None else (head.weight.detach().to(bf),
                                                head.bias.detach().to(bf))
@@ -116,8 +119,8 @@ class _BranchEvaluator:
             hi = raw.to(bf)
             lo = (raw - hi.float()).to(bf)
             packed = torch.cat([hi, lo, hi, feats[:, self.raw_dim:].to(bf)], dim=1)
-            xyz = torch.mm(packed, self.first_bf16).float()
-            x = torch.relu_(xyz[:, :width] + self.first_const)
+            xyz = torch.mm(packed, self.first_bf16)  # bf16 activations from here on
+            x = torch.relu_(xyz[:, :width] + self.first_const_bf16)
             return self._fused_hidden(x, xyz[:, width:])
         # Both fp32 matmuls of the point features (first layer and skip layer) in one.
         xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
@@ -136,14 +139,16 @@ class _BranchEvaluator:
 
     def _fused_hidden(self, x: torch.Tensor, skip_xyz: torch.Tensor
                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Hidden layers and heads in bfloat16 from the fp32 first-layer output ``x``."""
-        bf = torch.bfloat16
-        x = x.to(bf)
+        """Hidden layers and heads in bfloat16 from the first layer's output ``x`` (bf16).
+
+        All activations are bfloat16: the values the hidden matmuls read are rounded to
+        bf16 under autocast too, so fp32 adds in between only cost conversions.
+        """
         for i in range(1, len(self.weights_bf16)):
             w, b = self.weights_bf16[i]
-            if i == self.skip:  # the latent and xyz shares stay fp32, as under autocast
-                pre = torch.mm(x, self.skip_hidden_bf16_t).float()
-                x = torch.relu_(pre + skip_xyz + self.skip_const).to(bf)
+            if i == self.skip:
+                x = torch.relu_(torch.mm(x, self.skip_hidden_bf16_t) + skip_xyz
+                                + self.skip_const_bf16)
             else:
                 x = _fused_linear_relu(x, w, b)
         sdf_head, part_head = self.heads_bf16
