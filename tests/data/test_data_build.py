@@ -73,6 +73,19 @@ def test_same_seed_gives_identical_manifest_and_shards(tmp_path: Path) -> None:
     assert c["shard_sha256"] != a["shard_sha256"]
 
 
+def test_recycled_worker_processes_build_the_same_shards(tmp_path: Path) -> None:
+    """Worker processes replaced after every shard (the bound on pybullet's leaked memory)
+    give the serial build's shards byte for byte."""
+    a = build_dataset(tmp_path / "a", MICRO, seed=3)
+    b = build_dataset(tmp_path / "b", MICRO, seed=3, workers=2, shards_per_process=1)
+    assert a == b
+    for name in a["shard_sha256"]:
+        assert (tmp_path / "a" / "shards" / f"{name}.npz").read_bytes() == (
+            tmp_path / "b" / "shards" / f"{name}.npz").read_bytes()
+    with pytest.raises(ValueError, match="shards_per_process"):
+        build_dataset(tmp_path / "c", MICRO, seed=3, shards_per_process=0)
+
+
 def test_resume_rebuilds_only_missing_or_corrupt_shards(tmp_path: Path) -> None:
     out = tmp_path / "ds"
     first = build_dataset(out, MICRO, seed=5)

@@ -512,17 +512,34 @@ def prepare(out: Path, preset: Preset, seed: int = 0, objects: Path | None = Non
     return plan
 
 
+SHARDS_PER_PROCESS = 8
+"""Shards a worker process builds before it is replaced by a fresh one. pybullet keeps
+memory it never frees: 2.25 MB per TinyRenderer image and 1.5 MB per stability
+simulation, even across resets and reconnects (measured, 200 calls each). A worker of the
+default build grew by ~220 MB per shard and two of them filled the 24 GB machine after
+~110 shards; replacing each process after 8 shards bounds it at ~2 GB. Outputs do not
+depend on which process builds a shard."""
+
+
 def build_dataset(out: Path, preset: Preset, seed: int = 0, workers: int = 1,
                   shard: tuple[int, int] = (0, 1),
                   progress: Callable[[dict], None] | None = None,
-                  objects: Path | None = None) -> dict:
-    """Build (or resume) a dataset; returns the manifest (written when all shards exist)."""
+                  objects: Path | None = None,
+                  shards_per_process: int = SHARDS_PER_PROCESS) -> dict:
+    """Build (or resume) a dataset; returns the manifest (written when all shards exist).
+
+    With ``workers > 1``, or more than ``shards_per_process`` shards to build, shards are
+    built in spawned worker processes, each replaced after ``shards_per_process`` shards
+    (see :data:`SHARDS_PER_PROCESS`); otherwise in this process.
+    """
     out = Path(out)
     plan = prepare(out, preset, seed, objects)
     mine = [name for k, name in enumerate(sorted(plan.shards)) if k % shard[1] == shard[0]]
     todo = [n for n in mine if not shard_done(out, n)]
     jobs = [(str(out), n, plan.shards[n]) for n in todo]
-    if workers <= 1:
+    if shards_per_process < 1:
+        raise ValueError(f"shards_per_process must be >= 1, got {shards_per_process}")
+    if workers <= 1 and len(jobs) <= shards_per_process:
         for job in jobs:
             side = _worker_main(job)
             if progress:
@@ -533,7 +550,8 @@ def build_dataset(out: Path, preset: Preset, seed: int = 0, workers: int = 1,
         # One libigl thread per worker process (its default is one per core): with one
         # process per core, more threads only contend.
         os.environ.setdefault("IGL_NUM_THREADS", "1")
-        with mp.get_context("spawn").Pool(workers) as pool:
+        with mp.get_context("spawn").Pool(max(1, workers),
+                                          maxtasksperchild=shards_per_process) as pool:
             for side in pool.imap_unordered(_worker_main, jobs):
                 if progress:
                     progress(side)
