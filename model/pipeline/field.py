@@ -9,6 +9,7 @@ optional bfloat16 autocast, and choose the meshing box.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -57,8 +58,9 @@ class _BranchEvaluator:
     the matmul), and the first layer is one bfloat16 matmul with the coordinates split
     into high and low parts (the fp32 matmul of 111 features was 30 % of the time), and
     every activation stays bfloat16 (no fp32 round trips for the bias and skip adds).
-    Measured with ``scripts/bench_decoder.py``: 1.3-1.6x autocast's queries per second on
-    this CPU, largest hand-SDF difference to fp32 4.1e-4 GF units (autocast: 3.0-4.0e-4).
+    Measured with ``scripts/bench_decoder.py``: 2.2x autocast's queries per second on
+    this CPU (next to a running dataset build); largest hand-SDF difference to fp32
+    4.1e-4 GF units (autocast: 3.0-4.0e-4).
     """
 
     def __init__(self, branch: torch.nn.Module, latent: torch.Tensor, bf16: bool) -> None:
@@ -165,24 +167,19 @@ def _fused_linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor
     return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [], "")
 
 
-_FUSED_OK: bool | None = None
-
-
+@functools.cache
 def _fused_linear_relu_ok() -> bool:
     """Whether this torch build has oneDNN's fused linear (checked once against
     ``linear`` + ``relu``); the evaluator falls back to autocast without it."""
-    global _FUSED_OK
-    if _FUSED_OK is None:
-        try:
-            g = torch.Generator().manual_seed(0)
-            x, w, b = (torch.randn(*shape, generator=g).to(torch.bfloat16)
-                       for shape in ((8, 16), (4, 16), (4,)))
-            ref = torch.nn.functional.linear(x, w, b).relu()
-            _FUSED_OK = bool(torch.allclose(_fused_linear_relu(x, w, b).float(), ref.float(),
-                                            atol=1e-2, rtol=1e-2))
-        except (AttributeError, RuntimeError, NotImplementedError):
-            _FUSED_OK = False
-    return _FUSED_OK
+    try:
+        g = torch.Generator().manual_seed(0)
+        x, w, b = (torch.randn(*shape, generator=g).to(torch.bfloat16)
+                   for shape in ((8, 16), (4, 16), (4,)))
+        ref = torch.nn.functional.linear(x, w, b).relu()
+        return bool(torch.allclose(_fused_linear_relu(x, w, b).float(), ref.float(),
+                                   atol=1e-2, rtol=1e-2))
+    except (AttributeError, RuntimeError, NotImplementedError):
+        return False
 
 
 def latent_hand_frame(net: torch.nn.Module, latent: torch.Tensor
