@@ -16,14 +16,27 @@ from model.geometry.transforms import axis_angle_to_matrix
 
 
 @lru_cache(maxsize=8)
-def _depth_levels(parents: tuple[int, ...]) -> list[tuple[list[int], list[int]]]:
-    """Joints grouped by depth below the root: [(joints, their parents), ...], top down."""
+def _level_plan(parents: tuple[int, ...]) -> tuple[list[tuple[torch.Tensor, torch.Tensor]],
+                                                  torch.Tensor]:
+    """The kinematic tree by depth below the root, for :func:`batch_rigid_transform`.
+
+    Returns ``[(members, parent_positions), ...]`` top down, where ``parent_positions``
+    index each member's parent in the previous level's member list, and the permutation
+    that puts the concatenated levels (root first) back in joint order.
+    """
     depth = [0] * len(parents)
     for j in range(1, len(parents)):
         depth[j] = depth[parents[j]] + 1
-    return [([j for j in range(len(parents)) if depth[j] == d],
-             [parents[j] for j in range(len(parents)) if depth[j] == d])
-            for d in range(1, max(depth, default=0) + 1)]
+    levels = [[0]] + [[j for j in range(len(parents)) if depth[j] == d]
+                      for d in range(1, max(depth, default=0) + 1)]
+    plan = []
+    for d in range(1, len(levels)):
+        previous = {j: i for i, j in enumerate(levels[d - 1])}
+        plan.append((torch.tensor(levels[d]),
+                     torch.tensor([previous[parents[j]] for j in levels[d]])))
+    inverse = torch.empty(len(parents), dtype=torch.long)
+    inverse[torch.tensor([j for level in levels for j in level])] = torch.arange(len(parents))
+    return plan, inverse
 
 
 def batch_rigid_transform(
@@ -43,22 +56,26 @@ def batch_rigid_transform(
     rel_transforms : (B, J, 4, 4) transforms mapping rest-pose points to posed points
     """
     batch, n_joints = joints.shape[:2]
-    rel_joints = joints.clone()
-    rel_joints[:, 1:] = joints[:, 1:] - joints[:, parents[1:]]
-    local = torch.zeros(batch, n_joints, 4, 4, dtype=joints.dtype, device=joints.device)
-    local[..., :3, :3] = rot_mats
-    local[..., :3, 3] = rel_joints
-    local[..., 3, 3] = 1.0
-    # One batched product per depth of the tree (MANO: 3 below the root) instead of one
-    # per joint: the per-step cost of the fit and refinement loops is mostly op overhead.
-    world = local.clone()
-    for members, their_parents in _depth_levels(tuple(int(p) for p in parents.tolist())):
-        world[:, members] = world[:, their_parents] @ local[:, members]
+    plan, inverse = _level_plan(tuple(int(p) for p in parents.tolist()))
+    rel_joints = torch.cat([joints[:, :1], joints[:, 1:] - joints[:, parents[1:]]], 1)
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=joints.dtype,
+                          device=joints.device).expand(batch, n_joints, 1, 4)
+    local = torch.cat([torch.cat([rot_mats, rel_joints[..., None]], -1), bottom], -2)
+    # One batched product per depth of the tree (MANO: 3 below the root), each level
+    # built from the one above it and concatenated at the end: the per-step cost of the
+    # fit and refinement loops is mostly op overhead, and in-place writes into a joint
+    # tensor cost a clone and an index_put (and their gradients) per level.
+    level = local[:, :1]
+    levels = [level]
+    for members, parent_positions in plan:
+        level = level[:, parent_positions] @ local[:, members]
+        levels.append(level)
+    world = torch.cat(levels, 1)[:, inverse]
     posed_joints = world[..., :3, 3]
+    rot = world[..., :3, :3]
     # Remove the rest joint location so the transform applies to rest-pose points.
-    offset = torch.einsum("bjik,bjk->bji", world[..., :3, :3], joints)
-    rel = world.clone()
-    rel[..., :3, 3] = world[..., :3, 3] - offset
+    t = posed_joints - (rot @ joints[..., None])[..., 0]
+    rel = torch.cat([torch.cat([rot, t[..., None]], -1), bottom[:, :n_joints]], -2)
     return posed_joints, rel
 
 
@@ -96,11 +113,13 @@ def lbs(
     transforms : (B, J, 4, 4) per-joint rest->posed transforms
     """
     batch = betas.shape[0]
-    v_shaped = v_template + torch.einsum("bl,vkl->bvk", betas, shapedirs)
+    n_v = v_template.shape[0]
+    # Plain matrix products rather than einsums (fewer ops per call; same maths).
+    v_shaped = v_template + (betas @ shapedirs.reshape(n_v * 3, -1).T).reshape(batch, n_v, 3)
     if rest_joints is not None:
         joints = rest_joints
     elif j_regressor is not None:
-        joints = torch.einsum("jv,bvk->bjk", j_regressor, v_shaped)
+        joints = torch.matmul(j_regressor, v_shaped)
     else:
         raise ValueError("lbs needs j_regressor or rest_joints")
     rot_mats = axis_angle_to_matrix(full_pose.reshape(batch, -1, 3))
@@ -108,6 +127,8 @@ def lbs(
     pose_feature = (rot_mats[:, 1:] - eye).reshape(batch, -1)
     v_posed = v_shaped + (pose_feature @ posedirs).reshape(batch, -1, 3)
     posed_joints, transforms = batch_rigid_transform(rot_mats, joints, parents)
-    per_vertex = torch.einsum("vj,bjik->bvik", weights, transforms)
-    vertices = torch.einsum("bvik,bvk->bvi", per_vertex[..., :3, :3], v_posed) + per_vertex[..., :3, 3]
+    n_j = transforms.shape[1]
+    # Blend the top 3x4 of the joint transforms per vertex (one product), then apply.
+    per_vertex = (weights @ transforms[..., :3, :].reshape(batch, n_j, 12)).reshape(batch, -1, 3, 4)
+    vertices = (per_vertex[..., :3] @ v_posed[..., None])[..., 0] + per_vertex[..., 3]
     return vertices, posed_joints, transforms

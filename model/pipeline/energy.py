@@ -73,23 +73,45 @@ def soft_min(values: torch.Tensor, temperature: float, dim: int = -1) -> torch.T
 
 def contact_attraction(sdf_values: torch.Tensor, zones: list[torch.Tensor],
                        temperature: float = 0.002, reach: float = 0.05) -> torch.Tensor:
-    """Pull each contact zone's closest point onto the surface (m²).
+    """Pull each contact zone's closest point onto the surface (m²), summed over zones.
 
     For every zone (a set of hand vertex indices, e.g. a fingertip pad) the
     soft-minimum distance to the object is driven to zero; zones farther than
     ``reach`` are attracted with a bounded (linear) force so one unreachable
-    zone does not dominate.
+    zone does not dominate. :func:`zone_attraction` gives the per-zone terms.
 
     Parameters
     ----------
     sdf_values : (B, V) signed distance of every hand vertex to the object
     zones : list of (k,) int64 vertex-index tensors
     """
-    terms = []
-    for zone in zones:
-        d = soft_min(torch.abs(sdf_values[:, zone]), temperature)
-        terms.append(torch.where(d < reach, d.square(), reach * (2 * d - reach)))
-    return torch.stack(terms, dim=1).sum(dim=1)
+    return zone_attraction(sdf_values, *pad_zones(zones), temperature, reach).sum(dim=1)
+
+
+def pad_zones(zones: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Vertex-index sets as one padded (Z, K) long index and its (Z, K) bool mask."""
+    width = max(1, max((len(z) for z in zones), default=1))
+    index = torch.zeros(len(zones), width, dtype=torch.long)
+    mask = torch.zeros(len(zones), width, dtype=torch.bool)
+    for i, zone in enumerate(zones):
+        index[i, :len(zone)] = torch.as_tensor(zone, dtype=torch.long)
+        mask[i, :len(zone)] = True
+    return index, mask
+
+
+def zone_attraction(sdf_values: torch.Tensor, index: torch.Tensor, mask: torch.Tensor,
+                    temperature: float = 0.002, reach: float = 0.05) -> torch.Tensor:
+    """Per-zone attraction terms (B, Z) m² of :func:`contact_attraction`, all zones at once.
+
+    Parameters
+    ----------
+    sdf_values : (B, V) signed distance of every hand vertex to the object
+    index, mask : (Z, K) padded zones from :func:`pad_zones`
+    """
+    scaled = -torch.abs(sdf_values[:, index]) / temperature  # (B, Z, K)
+    scaled = scaled.masked_fill(~mask, float("-inf"))
+    d = -temperature * torch.logsumexp(scaled, dim=2)
+    return torch.where(d < reach, d.square(), reach * (2 * d - reach))
 
 
 def chamfer_one_way(source: torch.Tensor, target: torch.Tensor,
@@ -191,8 +213,9 @@ def optimise(params: HandParameters, energy: Callable[[HandParameters], torch.Te
     for k in names:
         params.tensors()[k].requires_grad_(True)
     rates = lr if isinstance(lr, dict) else dict.fromkeys(names, lr)
+    # ``fused``: one kernel per step instead of a dozen small ops (~0.1 ms of a 4 ms step).
     opt = torch.optim.Adam([{"params": [params.tensors()[k]], "lr": rates.get(k, 0.01),
-                             "base_lr": rates.get(k, 0.01)} for k in names])
+                             "base_lr": rates.get(k, 0.01)} for k in names], fused=True)
     for step in range(int(steps)):
         if schedule is not None:
             for group in opt.param_groups:

@@ -119,6 +119,19 @@ class PartTargets:
         out.masks = [m.repeat_interleave(times, dim=0) for m in self.masks]
         return out
 
+    def on_rows(self, rows: NDArray[np.integer]) -> PartTargets:
+        """The same targets, with model vertices addressed as rows of ``rows`` (sorted
+        vertex ids of a :class:`~model.hand.model.HandSubset` holding every part vertex)."""
+        rows = np.asarray(rows)
+        out = PartTargets.__new__(PartTargets)
+        out.vertex_index = [torch.as_tensor(np.searchsorted(rows, index.numpy()))
+                            for index in self.vertex_index]
+        if not all(np.array_equal(rows[i.numpy()], j.numpy())
+                   for i, j in zip(out.vertex_index, self.vertex_index, strict=True)):
+            raise ValueError("rows must contain every part vertex of the targets")
+        out.points, out.masks = self.points, self.masks
+        return out
+
     def centroids(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-grasp part centroids (G, 6, 3) and presence (G, 6) bool."""
         cents, present = [], []
@@ -133,10 +146,15 @@ class PartTargets:
 
         Returns
         -------
-        vertex_index : (6, V) long, each part's model vertices (padded with 0)
+        vertex_index : (6, V) long, each part's model vertices, padded with repeats of
+            the part's first vertex
         vertex_mask : (6, V) bool, real entries of ``vertex_index``
-        points : (B, 6, N, 3) target points per part (padded with 0)
+        points : (B, 6, N, 3) target points per part, padded with repeats of the part's
+            first target point (zeros for a part without targets)
         mask : (B, 6, N) bool, real target points
+
+        Padding with repeats means a nearest-neighbour search needs no mask: a repeat
+        is as near as the entry it repeats.
         """
         if not hasattr(self, "_packed"):
             width_v = max(1, max(len(i) for i in self.vertex_index))
@@ -144,6 +162,7 @@ class PartTargets:
             vmask = torch.zeros(NUM_PARTS, width_v, dtype=torch.bool)
             for p, index in enumerate(self.vertex_index):
                 vidx[p, :len(index)] = index
+                vidx[p, len(index):] = index[0] if len(index) else 0
                 vmask[p, :len(index)] = True
             width_n = max(p.shape[1] for p in self.points)
             batch = self.points[0].shape[0]
@@ -152,6 +171,9 @@ class PartTargets:
             for p, (part_pts, part_mask) in enumerate(zip(self.points, self.masks, strict=True)):
                 pts[:, p, :part_pts.shape[1]] = part_pts
                 mask[:, p, :part_mask.shape[1]] = part_mask
+            first = torch.gather(pts, 2, mask.to(torch.uint8).argmax(2)[..., None, None]
+                                 .expand(-1, -1, 1, 3))
+            pts = torch.where(mask[..., None], pts, first)
             # A part counts for a grasp when it has targets and the model has vertices there.
             mask &= vmask.any(1)[None, :, None]
             self._packed = (vidx, vmask, pts, mask)
@@ -178,12 +200,12 @@ class PartTargets:
             # Nearest neighbours without autograd (the distance matrix is the cost), then
             # differentiable distances of the matched pairs only: the gradient of a min
             # is the gradient of its argmin term, so this is exact and ~20x faster.
+            # The padding repeats real entries (see packed), so no masking is needed, and
+            # ``min(...).indices`` is ~3x faster than ``argmin`` here on CPU.
             with torch.no_grad():
                 dist = torch.cdist(pts, model_pts)  # (B, 6, N, V)
-                to_model = dist.masked_fill(~vmask[None, :, None, :], float("inf")
-                                            ).argmin(dim=3)  # (B, 6, N)
-                to_target = dist.masked_fill(~mask[..., None], float("inf")
-                                             ).argmin(dim=2)  # (B, 6, V)
+                to_model = dist.min(dim=3).indices  # (B, 6, N)
+                to_target = dist.min(dim=2).indices  # (B, 6, V)
             self._matches = (to_model, to_target)
         to_model, to_target = self._matches
         m = mask.to(vertices.dtype)
@@ -344,13 +366,17 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     mean = hand.hands_mean.detach().float()
     comps = hand.hands_components.detach().float()
 
+    # The loop skins only the vertices the Chamfer reads (~70 % of the mesh): the same
+    # positions (exact subset of the skinning), a smaller forward and backward per step.
+    skin = hand.subset(torch.cat(targets.vertex_index).numpy())
+    skin_targets = batch_targets.on_rows(skin.vertex_ids)
     calls = [0]
 
     def chamfer_cm2(p: HandParameters) -> torch.Tensor:
-        verts = hand(p.global_orient, p.hand_pose, p.betas, p.transl).vertices
+        verts = skin(p.global_orient, p.hand_pose, p.betas, p.transl).vertices
         refresh = calls[0] % cfg.match_every == 0
         calls[0] += 1
-        return batch_targets.chamfer(verts, refresh)[0] * CM2_PER_M2
+        return skin_targets.chamfer(verts, refresh)[0] * CM2_PER_M2
 
     def full_energy(p: HandParameters) -> torch.Tensor:
         e = chamfer_cm2(p) + cfg.pose_weight * pose_prior(p.hand_pose, mean, comps)
@@ -373,3 +399,4 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     best = chamfer.reshape(g, inits).argmin(1) + torch.arange(g) * inits
     return FitOutput(params=params.select(best), vertices=out.vertices[best],
                      joints=out.joints[best], chamfer_m2=chamfer[best], fit_error_m=one_way[best])
+

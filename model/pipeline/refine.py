@@ -37,12 +37,13 @@ from model.hand import HandModel
 from model.pipeline.energy import (
     HandParameters,
     capsule_penetration,
-    contact_attraction,
     hand_capsules,
     joint_limit_penalty,
     optimise,
+    pad_zones,
     penetration_energy,
     pose_prior,
+    zone_attraction,
 )
 
 CM2_PER_M2 = 1.0e4
@@ -362,6 +363,7 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
     with torch.no_grad():
         sdf0 = object_sdf(fit_vertices)  # type: ignore[operator]
     zones = contact_zones(hand)
+    zone_index, zone_mask = pad_zones(zones)
     # Only pads already near the surface are pulled: the fit decides which fingers grasp.
     active = torch.stack([sdf0[:, z].abs().min(1).values < cfg.contact_reach_m for z in zones],
                          1).float()
@@ -387,8 +389,7 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
             a, b, r, pts = caps
             e = e + cfg.capsule_weight * CM2_PER_M2 * capsule_penetration(
                 pts, out.joints[:, a], out.joints[:, b], r) / math.sqrt(pts.shape[1])
-        contact = torch.stack([contact_attraction(sdf, [z], temperature=cfg.contact_temperature_m)
-                               for z in zones], 1)
+        contact = zone_attraction(sdf, zone_index, zone_mask, cfg.contact_temperature_m)
         e = e + cfg.contact_weight * CM2_PER_M2 * (contact * active).sum(1)
         e = e + cfg.proximity_weight * CM2_PER_M2 * (verts - fit_vertices).square().sum(-1).mean(1)
         e = e + cfg.pose_weight * pose_prior(p.hand_pose, mean, comps)
