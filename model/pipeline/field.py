@@ -99,17 +99,27 @@ class _BranchEvaluator:
                 w_raw = both[:self.raw_dim]
                 w_hi = w_raw.to(bf)
                 w_lo = (w_raw - w_hi.float()).to(bf)
-                self.first_bf16 = torch.cat([w_hi, w_hi, w_lo, both[self.raw_dim:].to(bf)]
-                                            ).contiguous()
-                self.first_const_bf16 = self.first_const.to(bf)
+                packed_w = torch.cat([w_hi, w_hi, w_lo, both[self.raw_dim:].to(bf)])
+                width = self.first_xyz.shape[1]
+                # The first layer and the skip layer as fused oneDNN linear + bias + ReLU
+                # calls (the latent's share folded into the bias): on this CPU a separate
+                # bfloat16 add or ReLU over a 4096 x 256 chunk costs about half a fused
+                # matmul, and there were five of them per chunk.
+                self.first_w = packed_w[:, :width].T.contiguous()  # (width, packed)
+                self.first_b = self.first_const.reshape(-1).to(bf)
                 self.weights_bf16 = [(w.to(bf), b.to(bf)) for w, b in self.weights]
                 if self.skip > 0:
-                    self.skip_hidden_bf16_t = self.skip_hidden.to(bf).T.contiguous()
-                    self.skip_const_bf16 = self.skip_const.to(bf)
-                self.heads_bf16 = [
-                    None if head is None else (head.weight.detach().to(bf),
-                                               head.bias.detach().to(bf))
-                    for head in (branch.sdf_head, branch.part_head)]
+                    # Skip layer input: [hidden, packed point features].
+                    self.skip_w = torch.cat([self.skip_hidden.to(bf), packed_w[:, width:].T],
+                                            dim=1).contiguous()
+                    self.skip_b = self.skip_const.reshape(-1).to(bf)
+                # Both heads as one (num_sdf + num_parts)-wide product: a second small
+                # matmul per chunk cost as much as the first.
+                heads = [h for h in (branch.sdf_head, branch.part_head) if h is not None]
+                self.num_sdf = int(branch.sdf_head.weight.shape[0])
+                self.heads_w = torch.cat([h.weight.detach() for h in heads]).to(bf)
+                self.heads_b = torch.cat([h.bias.detach() for h in heads]).to(bf)
+                self.has_parts = branch.part_head is not None
 
     def __call__(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None."""
@@ -121,9 +131,8 @@ class _BranchEvaluator:
             hi = raw.to(bf)
             lo = (raw - hi.float()).to(bf)
             packed = torch.cat([hi, lo, hi, feats[:, self.raw_dim:].to(bf)], dim=1)
-            xyz = torch.mm(packed, self.first_bf16)  # bf16 activations from here on
-            x = torch.relu_(xyz[:, :width] + self.first_const_bf16)
-            return self._fused_hidden(x, xyz[:, width:])
+            x = _fused_linear_relu(packed, self.first_w, self.first_b)  # bf16 from here on
+            return self._fused_hidden(x, packed)
         # Both fp32 matmuls of the point features (first layer and skip layer) in one.
         xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
         x = torch.relu_(xyz[:, :width] + self.first_const)
@@ -139,9 +148,10 @@ class _BranchEvaluator:
             parts = None if self.branch.part_head is None else self.branch.part_head(x).float()
         return sdf, parts
 
-    def _fused_hidden(self, x: torch.Tensor, skip_xyz: torch.Tensor
+    def _fused_hidden(self, x: torch.Tensor, packed: torch.Tensor
                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Hidden layers and heads in bfloat16 from the first layer's output ``x`` (bf16).
+        """Hidden layers and heads in bfloat16 from the first layer's output ``x`` (bf16)
+        and the packed point features ``packed`` (bf16, for the skip layer).
 
         All activations are bfloat16: the values the hidden matmuls read are rounded to
         bf16 under autocast too, so fp32 adds in between only cost conversions.
@@ -149,16 +159,12 @@ class _BranchEvaluator:
         for i in range(1, len(self.weights_bf16)):
             w, b = self.weights_bf16[i]
             if i == self.skip:
-                x = torch.relu_(torch.mm(x, self.skip_hidden_bf16_t) + skip_xyz
-                                + self.skip_const_bf16)
+                x = _fused_linear_relu(torch.cat([x, packed], dim=1), self.skip_w, self.skip_b)
             else:
                 x = _fused_linear_relu(x, w, b)
-        sdf_head, part_head = self.heads_bf16
-        assert sdf_head is not None
-        sdf = self.branch.sdf_scale * torch.tanh(
-            torch.nn.functional.linear(x, *sdf_head).float())
-        parts = None if part_head is None else torch.nn.functional.linear(x, *part_head).float()
-        return sdf, parts
+        out = torch.nn.functional.linear(x, self.heads_w, self.heads_b).float()
+        sdf = self.branch.sdf_scale * torch.tanh(out[:, :self.num_sdf])
+        return sdf, (out[:, self.num_sdf:] if self.has_parts else None)
 
 
 def _fused_linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor
