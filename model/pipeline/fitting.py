@@ -50,6 +50,7 @@ class FitConfig:
     num_points : target points used (random subset, seeded)
     perturb_deg : largest random rotation of the other initialisations, degrees
     match_every : recompute the nearest-neighbour matches every this many steps
+    lr_scale : multiplies every Adam learning rate of both stages
     pose_weight, joint_limit_weight, shape_weight : prior weights; the Chamfer term is
         in cm², the pose prior dimensionless, the joint-limit penalty in rad²
     """
@@ -63,6 +64,7 @@ class FitConfig:
     pose_weight: float = 2.0e-4
     joint_limit_weight: float = 1.0
     shape_weight: float = 1.0e-3
+    lr_scale: float = 1.0
 
 
 @dataclass
@@ -386,11 +388,14 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
         return e
 
     params.frozen = {"hand_pose", "betas"}
+    k = cfg.lr_scale
     optimise(params, chamfer_cm2, cfg.rigid_steps,
-             lr={"global_orient": 0.04, "transl": 0.004}, schedule=_cosine(cfg.rigid_steps))
+             lr={"global_orient": 0.04 * k, "transl": 0.004 * k},
+             schedule=_cosine(cfg.rigid_steps))
     params.frozen = set()
     optimise(params, full_energy, cfg.full_steps,
-             lr={"global_orient": 0.02, "transl": 0.002, "hand_pose": 0.03, "betas": 0.05},
+             lr={"global_orient": 0.02 * k, "transl": 0.002 * k, "hand_pose": 0.03 * k,
+                 "betas": 0.05 * k},
              schedule=_cosine(cfg.full_steps))
     with torch.no_grad():
         out = hand(params.global_orient, params.hand_pose, params.betas, params.transl)

@@ -72,8 +72,11 @@ class GeneratorConfig:
         its gradient is well under 1 away from the surface)
     fit, refine : stage settings; ``frame_fit`` replaces ``fit`` for hand-frame fields,
         whose latent gives the wrist frame to start from (one start: mean fit error
-        4.26 mm against 4.23 mm with two, in 77 % of the time, six test objects; fewer
-        steps than 15 + 120 miss the 0.3 cm round trip of a known hand)
+        4.26 mm against 4.23 mm with two, in 77 % of the time, six test objects). 10 + 90
+        steps at 1.5x the learning rates: known hands (16, from a wrist frame 8 degrees
+        and 5 mm off) fit back to a mean joint error of 0.188 cm (max 0.244) against
+        0.201 (0.299) with 15 + 120 at 1x; on 15 test objects of the bundled checkpoint
+        the fit error is 3.84 mm against 3.86 mm, in 62 % of the time
     part_queries : part-head queries per GF hand mesh (the other vertices take their
         nearest queried vertex's label); None queries every vertex
     metrics : compute per-grasp metrics
@@ -94,7 +97,7 @@ class GeneratorConfig:
     lipschitz: float = 0.25
     fit: FitConfig = field(default_factory=FitConfig)
     frame_fit: FitConfig = field(default_factory=lambda: FitConfig(
-        num_inits=1, rigid_steps=15, full_steps=120, perturb_deg=20.0))
+        num_inits=1, rigid_steps=10, full_steps=90, perturb_deg=20.0, lr_scale=1.5))
     refine: RefineConfig = field(default_factory=RefineConfig)
     metrics: bool = True
     metrics_before_refine: bool = True
