@@ -56,6 +56,10 @@ class RefineConfig:
     Attributes
     ----------
     steps : Adam steps
+    lr_scale : multiplies the Adam learning rates. 40 steps at 1.5x against 60 at 1x, 16
+        test objects of the default dataset x 2 grasps (bundled checkpoint): contact 100 %
+        both, volume 3.28 / 3.21 cm³, depth 0.19 / 0.18 cm, simulation 7.4 / 7.0 cm
+        (± 4), in two thirds of the time
     push_out_iters : rounds of :func:`push_out` before the optimisation (0: none). A fit
         that sits centimetres inside the object is first translated out, by the shortest
         move along the depth-weighted SDF gradient of its penetrating vertices; bounded
@@ -77,7 +81,8 @@ class RefineConfig:
         Weights; penetration, contact and proximity are in cm².
     """
 
-    steps: int = 60
+    steps: int = 40
+    lr_scale: float = 1.5
     push_out_iters: int = 3
     push_out_margin_m: float = 0.001
     contact_reach_m: float = 0.02
@@ -399,7 +404,8 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
 
     work.frozen = {"betas"}
     final = optimise(work, energy, cfg.steps,
-                     lr={"global_orient": 0.01, "transl": 0.001, "hand_pose": 0.02},
+                     lr={"global_orient": 0.01 * cfg.lr_scale, "transl": 0.001 * cfg.lr_scale,
+                         "hand_pose": 0.02 * cfg.lr_scale},
                      schedule=lambda step: 1.0 - 0.8 * step / max(cfg.steps, 1))
     if cloud is not None and cfg.snap_gap_m > 0 and len(cloud):
         with torch.no_grad():
