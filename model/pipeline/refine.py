@@ -167,7 +167,7 @@ def estimate_normals(points: ArrayLike, k: int = 12) -> NDArray[np.float64]:
 
 
 def free_lengths(points: ArrayLike, normals: ArrayLike, lateral_m: float | None = None,
-                 min_along_m: float = 0.0015, chunk: int = 1024
+                 min_along_m: float = 0.0015, chunk: int = 256
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """How far each point sees along ``+n`` and ``-n`` before the cloud blocks the view.
 
