@@ -77,6 +77,11 @@ class GeneratorConfig:
         and 5 mm off) fit back to a mean joint error of 0.188 cm (max 0.244) against
         0.201 (0.299) with 15 + 120 at 1x; on 15 test objects of the bundled checkpoint
         the fit error is 3.84 mm against 3.86 mm, in 62 % of the time
+    object_sdf_points : cloud points the refinement's object SDF is built from (a seeded
+        subset of larger clouds; the dataset's and the evaluation's clouds have 3,000). Its
+        normal orientation compares every pair of points, so its cost grows with the
+        square of the cloud: a 30,000-point cloud (a mesh upload sampled to GF_MAX_POINTS)
+        took 7-8 s where 3,000 points take 0.2 s
     part_queries : part-head queries per GF hand mesh (the other vertices take their
         nearest queried vertex's label); None queries every vertex
     metrics : compute per-grasp metrics
@@ -102,6 +107,7 @@ class GeneratorConfig:
     metrics: bool = True
     metrics_before_refine: bool = True
     part_queries: int | None = 8000
+    object_sdf_points: int = 3000
 
 
 @dataclass
@@ -333,8 +339,13 @@ class Generator:
             object_latent = self.net.sample_latent(code, 1, seed)[0].clone()
             object_latent[: int(self.net.hand_latent_dim)] = 0.0
         obj_sdf = None
+        sdf_cloud = centred
+        if len(centred) > self.config.object_sdf_points:
+            pick = np.random.default_rng(seed).choice(len(centred), self.config.object_sdf_points,
+                                                      replace=False)
+            sdf_cloud = centred[np.sort(pick)]
         if getattr(self.net, "has_frame", False) and self.config.frame_tries > 1:
-            obj_sdf = self.object_sdf(centred, object_latent)  # also the refinement's
+            obj_sdf = self.object_sdf(sdf_cloud, object_latent)  # also the refinement's
         with torch.no_grad():
             latents = torch.cat([self.draw_latent(code, centred, seed + k, obj_sdf)
                                  for k in range(num_grasps)])
@@ -383,7 +394,7 @@ class Generator:
             unrefined_joints = joints.numpy().astype(np.float64) + centre
             if refine:
                 t = time.perf_counter()
-                obj_sdf = obj_sdf or self.object_sdf(centred, object_latent)
+                obj_sdf = obj_sdf or self.object_sdf(sdf_cloud, object_latent)
                 refined = refine_hands(self.hand, fits.params, obj_sdf, self.config.refine)[0]
                 params_list = [refined.select(torch.tensor([i])) for i in range(len(decoded))]
                 with torch.no_grad():
@@ -398,7 +409,7 @@ class Generator:
                     obj_v = np.asarray(object_mesh[0], np.float64) - centre
                     obj_f = np.asarray(object_mesh[1], np.int64)
                 else:
-                    obj_sdf = obj_sdf or self.object_sdf(centred, object_latent)
+                    obj_sdf = obj_sdf or self.object_sdf(sdf_cloud, object_latent)
                     obj_v, obj_f = obj_sdf.surface_mesh()
                 if len(obj_f):
                     solid = Solid(obj_v, obj_f)  # one AABB tree for every grasp's metrics

@@ -106,3 +106,29 @@ def test_from_checkpoint_info(tiny_checkpoint: Path) -> None:
     assert info["hand_model"]["sha256"] == gen.hand.sha256
     assert info["evaluation"] == {"note": "test fixture"}
     assert gen.num_object_points == 128
+
+
+def test_refinement_sdf_cloud_is_bounded(analytic_net: torch.nn.Module,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """A large cloud (a mesh upload is sampled to GF_MAX_POINTS) builds the object SDF
+    from at most ``object_sdf_points`` points: its normal orientation is quadratic."""
+    from model.geometry.sampling import sample_surface
+
+    v, f = sphere_mesh()
+    big = sample_surface(v, f, 9000, 4)[0]
+    cfg = GeneratorConfig(bf16=False, resolution=64, object_sdf_points=1500)
+    gen = Generator(analytic_net, {"config": {"data": {"object_points": 128}}}, config=cfg)
+    sizes: list[int] = []
+    original = gen.object_sdf
+
+    def recording(centred_points, latent):  # type: ignore[no-untyped-def]
+        sizes.append(len(centred_points))
+        return original(centred_points, latent)
+
+    monkeypatch.setattr(gen, "object_sdf", recording)
+    res = gen.generate(big, num_grasps=1, seed=2, refine=True)
+    assert sizes and max(sizes) == 1500
+    assert len(res.grasps) == 1
+    # Same seed, same subset: the same grasp again.
+    again = gen.generate(big, num_grasps=1, seed=2, refine=True)
+    np.testing.assert_array_equal(res.grasps[0].hand.vertices, again.grasps[0].hand.vertices)
