@@ -175,6 +175,17 @@ def object_extension(filename: str | None, content_type: str | None) -> str:
     return suffix
 
 
+# Surface samples drawn from an uploaded mesh (at most GF_MAX_POINTS). The pipeline reads
+# 1,024 of them (the encoder) and 3,000 (the refinement's object SDF); sampling 30,000 cost
+# 0.3-0.5 s of a one-grasp request for nothing (mesh sampling, validation, the reach test).
+MESH_SAMPLE_POINTS = 5000
+
+
+def mesh_sample_count(max_points: int) -> int:
+    """Points sampled from an uploaded mesh: ``min(GF_MAX_POINTS, MESH_SAMPLE_POINTS)``."""
+    return min(int(max_points), MESH_SAMPLE_POINTS)
+
+
 def decode_object_file(data: bytes, extension: str, sample_count: int, seed: int) -> ObjectInput:
     """Decode an uploaded object (see module docstring) into points in the caller's units.
 

@@ -202,3 +202,18 @@ def test_accept_json_with_glb_lower_quality_gives_json(client: Any) -> None:
     response = client.post("/grasps", json={"points": box_points().tolist(), "num_grasps": 1},
                            headers={"Accept": "application/json, model/gltf-binary;q=0.5"})
     assert response.headers["content-type"] == "application/json"
+
+
+def test_meshes_are_sampled_to_at_most_5000_points() -> None:
+    """The pipeline reads at most 3,000 cloud points; a mesh is not sampled to 30,000."""
+    import io
+
+    import trimesh
+
+    from service.io import MESH_SAMPLE_POINTS, decode_object_file, mesh_sample_count
+
+    buffer = io.BytesIO()
+    trimesh.creation.box(extents=(80.0, 50.0, 30.0)).export(buffer, file_type="ply")
+    obj = decode_object_file(buffer.getvalue(), ".ply", mesh_sample_count(30_000), seed=3)
+    assert len(obj.points) == MESH_SAMPLE_POINTS == 5000
+    assert mesh_sample_count(1000) == 1000

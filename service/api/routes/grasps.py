@@ -26,6 +26,7 @@ from service.io import (
     decode_object_file,
     form_fields,
     form_upload,
+    mesh_sample_count,
     object_extension,
     points_from_json,
     read_body,
@@ -207,7 +208,8 @@ def _file_job(job: GraspJob, data: bytes, extension: str, params: GraspParams,
     job.queue_s = ticket.queue_s
     start = time.perf_counter()
     seed = _resolve_seed(params)
-    obj = decode_object_file(data, extension, job.state.settings.max_points, seed)
+    obj = decode_object_file(data, extension,
+                             mesh_sample_count(job.state.settings.max_points), seed)
     return _generate(job, obj, params, seed, time.perf_counter() - start)
 
 

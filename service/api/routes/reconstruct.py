@@ -31,6 +31,7 @@ from service.io import (
     decode_object_file,
     form_fields,
     form_upload,
+    mesh_sample_count,
     object_extension,
     read_form,
     validate_object_points,
@@ -177,7 +178,8 @@ def _job(job: ReconstructJob, image_data: bytes, object_data: bytes | None,
             raise HTTPException(422, f"model {model.name!r} reconstructs the object from the "
                                      "image and takes no 'object'; use a known-object model")
         assert extension is not None
-        obj = decode_object_file(object_data, extension, state.settings.max_points, params.seed)
+        obj = decode_object_file(object_data, extension,
+                                 mesh_sample_count(state.settings.max_points), params.seed)
         object_points, _ = validate_object_points(obj.points, params.units)
         if len(object_points) > state.settings.max_points:
             object_points = random_subsample(object_points, state.settings.max_points,
