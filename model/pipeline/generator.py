@@ -28,6 +28,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from model.geometry.frames import GF_SCALE
+from model.geometry.sampling import random_subsample
 from model.hand import HandModel, load_hand_model
 from model.metrics.solid import Solid
 from model.pipeline.field import (
@@ -341,9 +342,7 @@ class Generator:
         obj_sdf = None
         sdf_cloud = centred
         if len(centred) > self.config.object_sdf_points:
-            pick = np.random.default_rng(seed).choice(len(centred), self.config.object_sdf_points,
-                                                      replace=False)
-            sdf_cloud = centred[np.sort(pick)]
+            sdf_cloud = random_subsample(centred, self.config.object_sdf_points, seed)[0]
         if getattr(self.net, "has_frame", False) and self.config.frame_tries > 1:
             obj_sdf = self.object_sdf(sdf_cloud, object_latent)  # also the refinement's
         with torch.no_grad():
