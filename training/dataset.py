@@ -134,7 +134,8 @@ class GraspShardDataset(Dataset):
     units; ``hand_part`` (Q,) int64 with −1 far from the hand; with ``with_params``
     ``global_orient`` (3,) axis-angle, ``hand_pose`` (45,), ``betas`` (10,),
     ``transl`` (3,) **metres**; with ``with_frame`` ``hand_rotation`` (3, 3) (global
-    orientation as a matrix) and ``wrist`` (3,) (wrist joint, GF units), rotated with the
+    orientation as a matrix), ``wrist`` (3,) (wrist joint, GF units) and ``joints`` (21, 3)
+    (all hand joints, MANO order then the fingertips, GF units), rotated with the
     scene; and ``index`` () int64.
     """
 
@@ -231,6 +232,8 @@ class GraspShardDataset(Dataset):
             wrist = np.asarray(arr["hand_joints"][g][0], dtype=np.float64)
             item["hand_rotation"] = torch.from_numpy((rot @ orient.as_matrix()).astype(np.float32))
             item["wrist"] = torch.from_numpy((rot @ wrist * GF_SCALE).astype(np.float32))
+            joints = np.asarray(arr["hand_joints"][g], dtype=np.float64)
+            item["joints"] = torch.from_numpy((joints @ rot.T * GF_SCALE).astype(np.float32))
         return item
 
     @staticmethod

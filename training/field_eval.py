@@ -33,6 +33,11 @@ class FieldReport:
     prior_draws: int
     prior_hand_percent: float
     prior_failures: dict[str, int]
+    # Spread of the hand posterior means over the evaluated grasps (mean per-dimension std):
+    # 0 means a collapsed hand encoder, whose latent says nothing about the grasp.
+    posterior_std: float = float("nan")
+    # Per-grasp mean joint error of a skeleton-aware part head (``part_joints``), mm.
+    joint_error_mm: float = float("nan")
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -46,6 +51,7 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
 
     from model.checkpoint import load_checkpoint
     from model.geometry.meshing import extract_mesh
+    from model.nets.decoder import to_hand_frame
     from model.pipeline.field import LatentField, hand_frame_bounds, meshing_bounds
     from training.dataset import GraspShardDataset
 
@@ -57,13 +63,20 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
                            with_frame=has_frame)
     delta = 0.01 * GF_SCALE
     l1_h, l1_o, correct, total = [], [], 0, 0
+    hand_means: list[torch.Tensor] = []
+    joint_err: list[float] = []
     with torch.no_grad():
         for i in range(len(ds)):
             item = ds[i]
             obj = item["object_points"][None]
             frame = (item["hand_rotation"][None], item["wrist"][None]) if has_frame else None
             latent = net.posterior_latent(obj, item["hand_points"][None], frame)
+            hand_means.append(latent[0, :net.hand_latent_dim])
             out = net.decode(item["query_points"][None], latent)
+            if "hand_joints" in out and frame is not None:
+                target = to_hand_frame(item["joints"][None], *frame)
+                joint_err.append(float((out["hand_joints"] - target).norm(dim=-1).mean())
+                                 / GF_SCALE)
             gt_h, gt_o = item["hand_sdf"], item["object_sdf"]
             near_h = gt_h.abs() < delta
             near_o = gt_o.abs() < delta
@@ -125,4 +138,7 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
         prior_draws=draws,
         prior_hand_percent=100 * ok / max(draws, 1),
         prior_failures=failures,
+        posterior_std=(float(torch.stack(hand_means).std(dim=0).mean())
+                       if len(hand_means) > 1 else float("nan")),
+        joint_error_mm=1000 * float(np.mean(joint_err)) if joint_err else float("nan"),
     )

@@ -57,7 +57,9 @@ def loss_weights(step: int, total_steps: int, losses: Mapping[str, Any]) -> dict
         ``kl``, ``part``, ``penetration``, ``contact`` weights, ``mask`` (1.0 while the
         other-mesh mask is on: until the contact loss starts, or always without one), and
         for hand-frame fields ``frame`` (frame prior reconstruction, constant) and
-        ``frame_kl`` (its KL, annealed like ``kl`` to ``losses.frame.kl``).
+        ``frame_kl`` (its KL, annealed like ``kl`` to ``losses.frame.kl``), and ``joints``
+        (the skeleton-aware part head's joint regression, ``losses.joints.weight``,
+        constant; default 1.0).
     """
     kl = losses.get("kl", {})
     part = losses.get("part", {})
@@ -75,6 +77,7 @@ def loss_weights(step: int, total_steps: int, losses: Mapping[str, Any]) -> dict
         "contact": contact_w,
         "mask": 1.0 if mask_on else 0.0,
         "frame": float(frame.get("weight", 0.1)),
+        "joints": float(losses.get("joints", {}).get("weight", 1.0)),
         "frame_kl": kl_weight(step, total_steps, float(frame.get("kl", 1e-3)),
                               float(kl.get("start", 1 / 6)), float(kl.get("ramp", 1 / 6))),
     }

@@ -48,6 +48,7 @@ from model.checkpoint import load_checkpoint, save_checkpoint
 from model.config import GF_SCALE
 from model.nets import build_model
 from model.nets.baseline import BaselineVAE
+from model.nets.decoder import to_hand_frame
 from training import losses as L
 from training.dataset import GraspShardDataset, manifest_info
 from training.distributed import DistInfo, barrier, cleanup, setup_distributed
@@ -55,6 +56,42 @@ from training.schedules import loss_weights, lr_factor
 
 STATE_KEY = "graspfield_train_state"
 FIELD_BATCH_KEYS = ("query_points", "hand_sdf", "object_sdf", "hand_part")
+
+
+def init_weights(net: nn.Module, path: Path) -> dict[str, list[str]]:
+    """Warm-start ``net`` from the weights of the checkpoint ``path`` (``train.init_from``).
+
+    Only the weights move over (not the optimiser, schedule or step: the run starts at step
+    0). Tensors present in both must have the same shape; modules of ``net`` that the
+    checkpoint lacks (a head added or replaced since) keep their fresh initialisation, and
+    checkpoint tensors ``net`` has no place for are left out.
+
+    Returns
+    -------
+    dict
+        ``missing``: names of ``net`` left at their initialisation; ``unused``: names of
+        the checkpoint that were not loaded.
+
+    Raises
+    ------
+    CheckpointError
+        The file is not a checkpoint of this format or hand model.
+    ValueError
+        A tensor has another shape in ``net`` than in the checkpoint, or nothing fits.
+    """
+    from model.checkpoint import load_checkpoint
+
+    source = load_checkpoint(path).model.state_dict()
+    target = net.state_dict()
+    bad = [k for k, v in source.items() if k in target and target[k].shape != v.shape]
+    if bad:
+        raise ValueError(f"init_from {path}: {len(bad)} tensors have another shape in this "
+                         f"network, e.g. {bad[:3]}")
+    used = {k: v for k, v in source.items() if k in target}
+    if not used:
+        raise ValueError(f"init_from {path}: no tensor of the checkpoint fits this network")
+    net.load_state_dict(used, strict=False)
+    return {"missing": sorted(set(target) - set(used)), "unused": sorted(set(source) - set(used))}
 
 
 def step_seed(seed: int, step: int, rank: int) -> int:
@@ -151,6 +188,9 @@ class Trainer:
 
         torch.manual_seed(self.seed)
         self.net = build_model(self.config).to(self.dist.device)
+        self.init_report: dict[str, list[str]] = {"missing": [], "unused": []}
+        if tcfg.get("init_from"):
+            self.init_report = init_weights(self.net, Path(tcfg["init_from"]))
         self.model: nn.Module = self.net
         if self.dist.enabled:
             self.model = DistributedDataParallel(
@@ -254,6 +294,10 @@ class Trainer:
             if "part_logits" in out:
                 terms["part"] = L.part_cross_entropy(out["part_logits"], batch["hand_part"])
                 total = total + weights["part"] * terms["part"]
+            if "hand_joints" in out and "joints" in batch:  # skeleton part head, hand frame
+                target = to_hand_frame(batch["joints"], batch["hand_rotation"], batch["wrist"])
+                terms["joints"] = (out["hand_joints"] - target).norm(dim=-1).mean()
+                total = total + weights["joints"] * terms["joints"]
             if weights["penetration"] > 0:
                 terms["penetration"] = L.interpenetration_loss(out["hand_sdf"], out["object_sdf"])
                 total = total + weights["penetration"] * terms["penetration"]
@@ -413,7 +457,7 @@ class Trainer:
                 continue
             v = float(value.detach())
             # SDF / vertex terms are GF units; report metres as well.
-            metric = key in ("hand", "object", "vertices", "frame")
+            metric = key in ("hand", "object", "vertices", "frame", "joints")
             rec[f"{key}_m" if metric else key] = v / GF_SCALE if metric else v
         rec.update({f"w_{k}": v for k, v in weights.items()})
         rec["lr"] = self.optimizer.param_groups[0]["lr"]
@@ -460,6 +504,8 @@ class Trainer:
                     result["val_part_acc"] = mean["part_acc"]
                 if "frame" in mean:  # distance of hand-sized points, metres
                     result["val_frame_m"] = mean["frame"] / GF_SCALE
+                if "joints" in mean:  # mean joint distance of the joint head, metres
+                    result["val_joints_m"] = mean["joints"] / GF_SCALE
             result["val_kl"] = mean["kl"]
             self._log({"step": self.step, "event": "val", **result})
             if result["val_loss"] < self.best_val:

@@ -28,6 +28,33 @@ from torch import nn
 from torch.nn.utils.parametrizations import weight_norm as _weight_norm
 
 NUM_PARTS = 6
+# The hand model's 21 keypoints (``model.hand.KEYPOINT_NAMES``, OpenPose order: wrist, then
+# thumb, index, middle, ring, little, each base to tip) as 20 bone segments (parent, child),
+# four per finger from the wrist: the skeleton-aware part head's features.
+NUM_JOINTS = 21
+BONES = tuple((0 if k == 0 else 1 + 4 * f + k - 1, 1 + 4 * f + k)
+              for f in range(5) for k in range(4))
+# Bone distances enter the part head multiplied by this (GF units -> ~ unit scale).
+BONE_FEATURE_SCALE = 10.0
+
+
+def bone_distances(points: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+    """Distance of every point to every bone segment of a skeleton.
+
+    Parameters
+    ----------
+    points : (B, Q, 3) float, GF units, in the frame of ``joints``
+    joints : (B, 21, 3) float, GF units (keypoint order of :data:`BONES`)
+
+    Returns
+    -------
+    (B, Q, 20) float, GF units, the segments in :data:`BONES` order
+    """
+    a = joints[:, [i for i, _ in BONES]]
+    ab = joints[:, [j for _, j in BONES]] - a  # (B, 20, 3)
+    ap = points[:, :, None, :] - a[:, None]  # (B, Q, 20, 3)
+    t = ((ap * ab[:, None]).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-8)[:, None]).clamp(0, 1)
+    return (ap - t[..., None] * ab[:, None]).norm(dim=-1)
 
 
 class SDFDecoder(nn.Module):
@@ -56,6 +83,13 @@ class SDFDecoder(nn.Module):
         Part classes (6); 0 disables the part head.
     sdf_scale : float
         Output range of the SDFs in GF units: ``sdf = sdf_scale * tanh(raw)``.
+    part_hidden : int
+        0: the part head is one linear layer on the last hidden features (the paper's);
+        > 0: a ``Linear(width, part_hidden) → ReLU → Linear(part_hidden, num_parts)`` MLP.
+    part_joints : bool
+        Skeleton-aware part head: a joint head regresses the 21 hand joints from the latent
+        (in the frame of the last point set: the hand frame when there is one), and the
+        part MLP reads the query's distances to the 20 bones next to the hidden features.
     """
 
     def __init__(
@@ -73,6 +107,8 @@ class SDFDecoder(nn.Module):
         xyz_scale: float = 1.0,
         fourier_bands: int = 0,
         point_sets: int = 1,
+        part_hidden: int = 0,
+        part_joints: bool = False,
     ):
         super().__init__()
         # ``point_sets`` 3-vectors per query (e.g. the GF-frame point and the same point in
@@ -103,7 +139,36 @@ class SDFDecoder(nn.Module):
             layers.append(_weight_norm(lin) if use_weight_norm else lin)
         self.layers = nn.ModuleList(layers)
         self.sdf_head = nn.Linear(width, num_sdf)
-        self.part_head = nn.Linear(width, num_parts) if num_parts > 0 else None
+        self.part_head: nn.Module | None = None
+        self.joint_head: nn.Module | None = None
+        if num_parts > 0:
+            extra = len(BONES) if part_joints else 0
+            if part_joints:
+                part_hidden = part_hidden if part_hidden > 0 else 128
+                self.joint_head = nn.Sequential(
+                    nn.Linear(latent_dim, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
+                    nn.Linear(256, 3 * NUM_JOINTS))
+            self.part_head = (nn.Linear(width, num_parts) if part_hidden <= 0 else nn.Sequential(
+                nn.Linear(width + extra, part_hidden), nn.ReLU(),
+                nn.Linear(part_hidden, num_parts)))
+
+    def predict_joints(self, latent: torch.Tensor) -> torch.Tensor:
+        """(B, latent_dim) -> (B, 21, 3) hand joints, GF units, in the frame of the last
+        point set (the hand frame with ``point_sets`` 2). Needs ``part_joints``."""
+        assert self.joint_head is not None
+        return self.joint_head(latent).reshape(latent.shape[0], NUM_JOINTS, 3)
+
+    def part_logits(self, hidden: torch.Tensor, points: torch.Tensor,
+                    joints: torch.Tensor | None) -> torch.Tensor:
+        """Part head on ``hidden`` (B*Q, width) features of ``points`` (B, Q, 3 *
+        point_sets), with ``joints`` (B, 21, 3) for the skeleton-aware head -> (B*Q, 6)."""
+        assert self.part_head is not None
+        if self.joint_head is None:
+            return self.part_head(hidden)
+        assert joints is not None
+        bones = bone_distances(points[..., -3:].float(), joints.float())
+        bones = (BONE_FEATURE_SCALE * bones).reshape(hidden.shape[0], -1).to(hidden.dtype)
+        return self.part_head(torch.cat([hidden, bones], dim=1))
 
     def encode_points(self, query_points: torch.Tensor) -> torch.Tensor:
         """(..., 3 * point_sets) GF points -> (..., xyz_dim) decoder input features."""
@@ -142,7 +207,10 @@ class SDFDecoder(nn.Module):
                 x = torch.cat([x, inp], dim=1)
             x = self.dropout(self.actvn(layer(x)))
         sdf = self.sdf_scale * torch.tanh(self.sdf_head(x))
-        parts = None if self.part_head is None else self.part_head(x).reshape(b, q, -1)
+        parts = None
+        if self.part_head is not None:
+            joints = self.predict_joints(latent) if self.joint_head is not None else None
+            parts = self.part_logits(x, query_points, joints).reshape(b, q, -1)
         return sdf.reshape(b, q, -1), parts
 
 
@@ -247,6 +315,8 @@ class GraspFieldDecoder(nn.Module, _FrameMixin):
         out = {"hand_sdf": sdf[..., 0], "object_sdf": sdf[..., 1]}
         if parts is not None:
             out["part_logits"] = parts
+        if self.branch.joint_head is not None:
+            out["hand_joints"] = self.branch.predict_joints(latent)
         return out
 
 
@@ -274,6 +344,8 @@ class TwoBranchDecoder(nn.Module, _FrameMixin):
         out = {"hand_sdf": hand_sdf[..., 0], "object_sdf": object_sdf[..., 0]}
         if parts is not None:
             out["part_logits"] = parts
+        if self.hand.joint_head is not None:
+            out["hand_joints"] = self.hand.predict_joints(latent)
         return out
 
 
@@ -283,7 +355,7 @@ def build_decoder(latent_dim: int, cfg: Mapping[str, Any], hand_frame: int | Non
 
     Keys: ``branches`` (1 or 2), ``width``, ``num_layers``, ``skip_layer``, ``skip_width``,
     ``dropout``, ``weight_norm``, ``num_parts``, ``sdf_scale``, ``xyz_scale``,
-    ``fourier_bands``. ``hand_frame``: offset of a hand frame in the latent
+    ``fourier_bands``, ``part_hidden``, ``part_joints``. ``hand_frame``: offset of a hand frame in the latent
     (:class:`HandFrameHead`); the hand branch then also gets the query point in that frame.
     """
     kwargs: dict[str, Any] = {
@@ -297,6 +369,8 @@ def build_decoder(latent_dim: int, cfg: Mapping[str, Any], hand_frame: int | Non
         "sdf_scale": float(cfg.get("sdf_scale", 0.1)),
         "xyz_scale": float(cfg.get("xyz_scale", 1.0)),
         "fourier_bands": int(cfg.get("fourier_bands", 0)),
+        "part_hidden": int(cfg.get("part_hidden", 0)),
+        "part_joints": bool(cfg.get("part_joints", False)),
     }
     branches = int(cfg.get("branches", 1))
     if branches == 1:

@@ -85,6 +85,9 @@ class _BranchEvaluator:
                 self.skip_const = (z @ ws[:, hidden:hidden + d].T
                                    + self.weights[self.skip][1].float())
                 self.both_xyz = torch.cat([self.first_xyz, self.skip_xyz], dim=1).contiguous()
+            # Skeleton-aware part head (``part_joints``): the latent's joints, once.
+            self.joints = (branch.predict_joints(z).float()
+                           if getattr(branch, "joint_head", None) is not None else None)
             # bfloat16 copies for the fused path (heads included), made once per latent.
             self.fused = bf16 and _fused_linear_relu_ok()
             if self.fused:
@@ -115,11 +118,20 @@ class _BranchEvaluator:
                     self.skip_b = self.skip_const.reshape(-1).to(bf)
                 # Both heads as one (num_sdf + num_parts)-wide product: a second small
                 # matmul per chunk cost as much as the first.
-                heads = [h for h in (branch.sdf_head, branch.part_head) if h is not None]
+                # An MLP part head contributes its first layer here; its ReLU and second
+                # layer run on that slice (``part_tail``).
+                part = branch.part_head
+                self.part_tail: tuple[torch.Tensor, torch.Tensor] | None = None
+                if self.joints is not None:  # skeleton-aware head: runs on its own
+                    part = None
+                elif isinstance(part, torch.nn.Sequential):
+                    self.part_tail = (part[2].weight.detach().to(bf), part[2].bias.detach().to(bf))
+                    part = part[0]
+                heads = [h for h in (branch.sdf_head, part) if h is not None]
                 self.num_sdf = int(branch.sdf_head.weight.shape[0])
                 self.heads_w = torch.cat([h.weight.detach() for h in heads]).to(bf)
                 self.heads_b = torch.cat([h.bias.detach() for h in heads]).to(bf)
-                self.has_parts = branch.part_head is not None
+                self.has_parts = part is not None
 
     def __call__(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None."""
@@ -132,7 +144,10 @@ class _BranchEvaluator:
             lo = (raw - hi.float()).to(bf)
             packed = torch.cat([hi, lo, hi, feats[:, self.raw_dim:].to(bf)], dim=1)
             x = _fused_linear_relu(packed, self.first_w, self.first_b)  # bf16 from here on
-            return self._fused_hidden(x, packed)
+            sdf, parts, hidden = self._fused_hidden(x, packed)
+            if self.joints is not None:
+                parts = self._joint_parts(hidden, points)
+            return sdf, parts
         # Both fp32 matmuls of the point features (first layer and skip layer) in one.
         xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
         x = torch.relu_(xyz[:, :width] + self.first_const)
@@ -145,13 +160,24 @@ class _BranchEvaluator:
                 else:
                     x = torch.nn.functional.linear(x, w, b).relu_()
             sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x).float())
-            parts = None if self.branch.part_head is None else self.branch.part_head(x).float()
+            if self.joints is not None:
+                parts = self._joint_parts(x, points)
+            else:
+                parts = (None if self.branch.part_head is None
+                         else self.branch.part_head(x).float())
         return sdf, parts
 
+    def _joint_parts(self, hidden: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """Skeleton-aware part logits (Q, 6) from the last hidden features (Q, width) and
+        the raw points (Q, 3 * point_sets)."""
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            return self.branch.part_logits(hidden, points[None].float(), self.joints).float()
+
     def _fused_hidden(self, x: torch.Tensor, packed: torch.Tensor
-                      ) -> tuple[torch.Tensor, torch.Tensor | None]:
+                      ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """Hidden layers and heads in bfloat16 from the first layer's output ``x`` (bf16)
-        and the packed point features ``packed`` (bf16, for the skip layer).
+        and the packed point features ``packed`` (bf16, for the skip layer); returns the
+        SDFs, the part logits of a linear or MLP head, and the last hidden features.
 
         All activations are bfloat16: the values the hidden matmuls read are rounded to
         bf16 under autocast too, so fp32 adds in between only cost conversions.
@@ -164,7 +190,13 @@ class _BranchEvaluator:
                 x = _fused_linear_relu(x, w, b)
         out = torch.nn.functional.linear(x, self.heads_w, self.heads_b).float()
         sdf = self.branch.sdf_scale * torch.tanh(out[:, :self.num_sdf])
-        return sdf, (out[:, self.num_sdf:] if self.has_parts else None)
+        if not self.has_parts:
+            return sdf, None, x
+        parts = out[:, self.num_sdf:]
+        if self.part_tail is not None:
+            h = parts.to(torch.bfloat16).relu_()
+            parts = torch.nn.functional.linear(h, *self.part_tail).float()
+        return sdf, parts, x
 
 
 def _fused_linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor

@@ -75,9 +75,11 @@ def test_hand_frame_training_pass_and_posterior_latent() -> None:
 
 
 def test_fast_field_path_matches_decoder_for_hand_frame_fields() -> None:
-    for branches in (1, 2):
-        cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches}}
-        torch.manual_seed(branches)
+    for branches, part_hidden, joints in ((1, 0, False), (2, 0, False), (1, 24, False),
+                                          (1, 24, True), (2, 0, True)):
+        cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches,
+                                    "part_hidden": part_hidden, "part_joints": joints}}
+        torch.manual_seed(branches + part_hidden)
         net = GraspingFieldVAE.from_config(cfg).eval()
         latent = net.sample_latent(net.encode_object(torch.randn(1, 64, 3)), 1, seed=0)[0]
         pts = np.random.default_rng(0).normal(size=(300, 3)).astype(np.float32) * 0.3
@@ -90,14 +92,17 @@ def test_fast_field_path_matches_decoder_for_hand_frame_fields() -> None:
 
 def test_fused_bf16_path_is_as_close_to_fp32_as_autocast() -> None:
     """The fused path (oneDNN linear + ReLU, bf16 first layer with hi/lo coordinates) stays
-    as close to the fp32 evaluator as autocast does (both branch layouts)."""
+    as close to the fp32 evaluator as autocast does (both branch layouts; linear, MLP and
+    skeleton-aware part heads)."""
     from model.pipeline.field import _BranchEvaluator, _fused_linear_relu_ok
 
     if not _fused_linear_relu_ok():  # this torch build has no fused linear: nothing to compare
         return
-    for branches in (1, 2):
-        cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches}}
-        torch.manual_seed(branches)
+    for branches, part_hidden, joints in ((1, 0, False), (2, 0, False), (1, 24, False),
+                                          (1, 24, True), (2, 0, True)):
+        cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches,
+                                    "part_hidden": part_hidden, "part_joints": joints}}
+        torch.manual_seed(branches + part_hidden)
         net = GraspingFieldVAE.from_config(cfg).eval()
         latent = net.sample_latent(net.encode_object(torch.randn(1, 64, 3)), 1, seed=0)[0]
         branch = net.decoder.branch if branches == 1 else net.decoder.hand
@@ -116,6 +121,9 @@ def test_fused_bf16_path_is_as_close_to_fp32_as_autocast() -> None:
         assert err_fused <= 2.0 * err_auto + 1e-5, (err_fused, err_auto)
         assert err_fused <= 5e-3 * branch.sdf_scale
         assert float((p1.argmax(1) == p0.argmax(1)).float().mean()) >= 0.97
+        with torch.no_grad():  # the evaluator's parts are the module's
+            _, p_mod = branch(feats[None], z)
+        np.testing.assert_allclose(p0, p_mod[0], atol=1e-4)
 
 
 def test_hand_frame_bounds_place_the_local_hand_box() -> None:
@@ -184,3 +192,18 @@ def test_generator_rejects_frames_away_from_the_object() -> None:
             return float(np.min(np.linalg.norm(cloud - p, axis=1)))
 
         assert dist(picked) == min(dist(d) for d in draws)
+
+
+def test_bone_distances_match_a_brute_force_segment_distance() -> None:
+    from model.nets.decoder import BONES, bone_distances
+
+    g = torch.Generator().manual_seed(0)
+    joints = torch.randn(2, 21, 3, generator=g)
+    pts = torch.randn(2, 50, 3, generator=g)
+    d = bone_distances(pts, joints)
+    assert d.shape == (2, 50, 20)
+    t = torch.linspace(0, 1, 2001)
+    for k, (i, j) in enumerate(BONES):
+        seg = joints[:, i, None] + t[None, :, None] * (joints[:, j] - joints[:, i])[:, None]
+        brute = torch.cdist(pts, seg).min(dim=2).values
+        torch.testing.assert_close(d[..., k], brute, atol=2e-3, rtol=0)

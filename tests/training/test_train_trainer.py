@@ -185,3 +185,54 @@ def test_non_finite_step_is_skipped_and_logged(fake_dataset: Path, tiny_preset: 
     assert all(torch.isfinite(v).all() for v in _state(trainer).values())
     events = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").open()]
     assert any(e.get("event") == "skipped_non_finite" for e in events)
+
+
+def test_init_from_warm_starts_the_weights_and_keeps_a_new_head_fresh(
+        fake_dataset: Path, tiny_preset: Path, tmp_path: Path) -> None:
+    """``train.init_from`` copies every fitting tensor; a replaced part head starts fresh;
+    a tensor of another shape is refused."""
+    import pytest
+
+    cfg = load_config(tiny_preset)
+    Trainer(cfg, fake_dataset, tmp_path / "src", progress=False).fit()
+    src = load_checkpoint(tmp_path / "src" / "last.safetensors").model.state_dict()
+    warm = json.loads(json.dumps(cfg))
+    warm["train"]["init_from"] = str(tmp_path / "src" / "last.safetensors")
+    warm["model"]["decoder"]["part_hidden"] = 8
+    t = Trainer(warm, fake_dataset, tmp_path / "warm", seed=3, progress=False)
+    state = t.net.state_dict()
+    assert t.init_report["unused"] == ["decoder.branch.part_head.bias",
+                                       "decoder.branch.part_head.weight"]
+    assert t.init_report["missing"] and all(".part_head." in k for k in t.init_report["missing"])
+    assert all(torch.equal(state[k], v) for k, v in src.items() if k in state)
+    t.fit()  # and it trains from there
+    assert t.step == cfg["train"]["steps"]
+    wide = json.loads(json.dumps(warm))
+    wide["model"]["decoder"]["width"] = 2 * int(cfg["model"]["decoder"].get("width", 512))
+    with pytest.raises(ValueError, match="another shape"):
+        Trainer(wide, fake_dataset, tmp_path / "wide", progress=False)
+
+
+def test_skeleton_part_head_trains_its_joints(fake_dataset: Path, tiny_preset: Path,
+                                              tmp_path: Path) -> None:
+    """``decoder.part_joints``: the joint head is supervised (``joints`` loss, hand frame)
+    and the joint error falls; the checkpoint reloads with the head."""
+    cfg = load_config(tiny_preset)
+    cfg["model"]["decoder"].update({"hand_frame": True, "part_joints": True, "part_hidden": 16})
+    cfg["model"]["frame_prior"] = {"latent_dim": 4, "hidden": 16}
+    cfg["train"]["steps"] = 30
+    cfg["train"]["lr"] = 3e-3
+    t = Trainer(cfg, fake_dataset, tmp_path / "run", progress=False)
+    t.fit()
+    records = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").open()]
+    joints = [r["joints_m"] for r in records if "joints_m" in r]
+    assert len(joints) >= 2 and joints[-1] < joints[0]
+    assert any("val_joints_m" in r for r in records)
+    net = load_checkpoint(tmp_path / "run" / "last.safetensors").model
+    assert net.decoder.branch.joint_head is not None
+    from training.field_eval import evaluate_field
+
+    report = evaluate_field(tmp_path / "run" / "last.safetensors", fake_dataset, split="val",
+                            max_grasps=2, draws_per_object=1, max_objects=1, resolution=24)
+    assert report.grasps == 2 and report.posterior_std > 0  # two grasps, two posteriors
+    assert 0 < report.joint_error_mm < 1000 and 0 <= report.part_accuracy_percent <= 100
