@@ -133,8 +133,13 @@ class _BranchEvaluator:
                 self.heads_b = torch.cat([h.bias.detach() for h in heads]).to(bf)
                 self.has_parts = part is not None
 
-    def __call__(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None."""
+    def __call__(self, points: torch.Tensor, parts: bool = True
+                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(Q, 3) GF points -> sdf (Q, num_sdf) GF units, part logits (Q, 6) or None.
+
+        ``parts=False`` may skip the part head where it costs extra (the skeleton-aware
+        head); a linear head rides along in the SDF product either way."""
+        want_joint_parts = parts and self.joints is not None
         feats = self.encode(points.float())
         width = self.first_xyz.shape[1]
         if self.fused:
@@ -144,10 +149,10 @@ class _BranchEvaluator:
             lo = (raw - hi.float()).to(bf)
             packed = torch.cat([hi, lo, hi, feats[:, self.raw_dim:].to(bf)], dim=1)
             x = _fused_linear_relu(packed, self.first_w, self.first_b)  # bf16 from here on
-            sdf, parts, hidden = self._fused_hidden(x, packed)
-            if self.joints is not None:
-                parts = self._joint_parts(hidden, points)
-            return sdf, parts
+            sdf, logits, hidden = self._fused_hidden(x, packed)
+            if want_joint_parts:
+                logits = self._joint_parts(hidden, points)
+            return sdf, logits
         # Both fp32 matmuls of the point features (first layer and skip layer) in one.
         xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
         x = torch.relu_(xyz[:, :width] + self.first_const)
@@ -161,11 +166,11 @@ class _BranchEvaluator:
                     x = torch.nn.functional.linear(x, w, b).relu_()
             sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x).float())
             if self.joints is not None:
-                parts = self._joint_parts(x, points)
+                logits = self._joint_parts(x, points) if want_joint_parts else None
             else:
-                parts = (None if self.branch.part_head is None
-                         else self.branch.part_head(x).float())
-        return sdf, parts
+                logits = (None if self.branch.part_head is None
+                          else self.branch.part_head(x).float())
+        return sdf, logits
 
     def _joint_parts(self, hidden: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """Skeleton-aware part logits (Q, 6) from the last hidden features (Q, width) and
@@ -233,7 +238,7 @@ def latent_hand_frame(net: torch.nn.Module, latent: torch.Tensor
 
 
 def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
-                  ) -> Callable[[torch.Tensor], dict[str, torch.Tensor]] | None:
+                  ) -> Callable[..., dict[str, torch.Tensor]] | None:
     """A per-latent evaluator for the project's decoders, or None for other networks."""
     decoder = getattr(net, "decoder", None)
     if decoder is None or getattr(decoder, "training", False):
@@ -249,8 +254,8 @@ def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
     if hasattr(decoder, "branch") and hasattr(decoder.branch, "layers"):
         branch = _BranchEvaluator(decoder.branch, latent, bf16)
 
-        def one(points: torch.Tensor) -> dict[str, torch.Tensor]:
-            sdf, parts = branch(with_local(points))
+        def one(points: torch.Tensor, want_parts: bool = True) -> dict[str, torch.Tensor]:
+            sdf, parts = branch(with_local(points), want_parts)
             out = {"hand_sdf": sdf[:, 0], "object_sdf": sdf[:, 1]}
             if parts is not None:
                 out["part_logits"] = parts
@@ -261,8 +266,8 @@ def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
         hand = _BranchEvaluator(decoder.hand, latent, bf16)
         obj = _BranchEvaluator(decoder.object, latent, bf16)
 
-        def two(points: torch.Tensor) -> dict[str, torch.Tensor]:
-            hand_sdf, parts = hand(with_local(points))
+        def two(points: torch.Tensor, want_parts: bool = True) -> dict[str, torch.Tensor]:
+            hand_sdf, parts = hand(with_local(points), want_parts)
             out = {"hand_sdf": hand_sdf[:, 0], "object_sdf": obj(points)[0][:, 0]}
             if parts is not None:
                 out["part_logits"] = parts
@@ -301,11 +306,11 @@ class LatentField:
             self._fast = _fast_decoder(net, self.latent, self.bf16) if fast else None
             self._hand_box = _local_hand_box(net, self.latent)
 
-    def _decode(self, points: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _decode(self, points: torch.Tensor, parts: bool = True) -> dict[str, torch.Tensor]:
         self.num_queries += int(points.shape[0])
         with torch.no_grad():
             if self._fast is not None:
-                out = {k: v.float() for k, v in self._fast(points.float()).items()}
+                out = {k: v.float() for k, v in self._fast(points.float(), parts).items()}
             else:
                 with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
                     dec = self.net.decode(points[None], self.latent.to(points.device))
@@ -341,7 +346,7 @@ class LatentField:
 
         def field(points: NDArray[np.float32]) -> NDArray[np.float32]:
             pts = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
-            return self._decode(pts)[which].reshape(-1).numpy()
+            return self._decode(pts, parts=False)[which].reshape(-1).numpy()
 
         return field
 

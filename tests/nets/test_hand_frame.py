@@ -123,7 +123,10 @@ def test_fused_bf16_path_is_as_close_to_fp32_as_autocast() -> None:
         assert float((p1.argmax(1) == p0.argmax(1)).float().mean()) >= 0.97
         with torch.no_grad():  # the evaluator's parts are the module's
             _, p_mod = branch(feats[None], z)
+            s_np, p_np = fused(feats, parts=False)
         np.testing.assert_allclose(p0, p_mod[0], atol=1e-4)
+        torch.testing.assert_close(s_np, s1)  # the SDFs do not depend on the part head
+        assert p_np is None or not joints
 
 
 def test_hand_frame_bounds_place_the_local_hand_box() -> None:
