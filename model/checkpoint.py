@@ -120,6 +120,62 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     return meta
 
 
+def flush_subnormals(tensor: torch.Tensor) -> torch.Tensor:
+    """``tensor`` with its subnormal floats (0 < |x| < finfo.tiny) set to zero.
+
+    Trained weights hold a few thousand of them (weight decay and Adam drive unused
+    weights toward zero). On x86 CPUs an fp32 matmul that meets subnormal operands falls
+    to a microcode path: measured 54 s instead of 0.3 s for 65k decoder queries of the
+    skeleton-head gf-grasp-v1 (v1.3) in fp32. Zeroing them changes no output by more than
+    ~1e-38 relative.
+    """
+    if not tensor.is_floating_point():
+        return tensor
+    tiny = torch.finfo(tensor.dtype).tiny
+    return torch.where(tensor.abs() < tiny, torch.zeros_like(tensor), tensor)
+
+
+def flush_subnormal_weights(model: torch.nn.Module) -> int:
+    """Zero the weight entries of ``model`` that are subnormal, in place; returns how many.
+
+    Plain parameters are flushed directly. For weight-normalised layers (``w = g v / |v|``)
+    the entries of ``v`` whose effective weight is subnormal are zeroed; ``|v|`` changes
+    by less than a part in 1e30, so no other weight moves.
+    """
+    from torch.nn.utils import parametrize
+
+    count = 0
+    tiny = torch.finfo(torch.float32).tiny
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, parametrize.ParametrizationList):
+                continue  # its tensors are handled through the module's effective weight
+            if parametrize.is_parametrized(module, "weight"):
+                plist = module.parametrizations.weight
+                g = getattr(plist, "original0", None)
+                v = getattr(plist, "original1", None)
+                weight = module.weight
+                if v is not None and g is not None and v.shape == weight.shape:
+                    mask = (weight.abs() < tiny) & (weight != 0)
+                    if bool(mask.any()):
+                        count += int(mask.sum())
+                        keep = v.clone()
+                        v[mask] = 0.0
+                        # A row zeroed whole would make |v| = 0 (NaN): keep its direction
+                        # and zero its gain instead.
+                        dead = v.reshape(len(v), -1).abs().amax(1) == 0
+                        if bool(dead.any()):
+                            v[dead] = keep[dead]
+                            g[dead] = 0.0
+            for _name, param in module.named_parameters(recurse=False):
+                if param.is_floating_point():
+                    mask = (param.abs() < torch.finfo(param.dtype).tiny) & (param != 0)
+                    if bool(mask.any()):
+                        count += int(mask.sum())
+                        param[mask] = 0.0
+    return count
+
+
 def load_checkpoint(
     path: str | Path,
     expected_hand_sha256: str | None = None,
@@ -164,10 +220,11 @@ def load_checkpoint(
     if "config" not in meta:
         raise CheckpointError(f"{path}: metadata has no config to rebuild the network from")
     model = build_model(meta["config"])
-    state = load_file(str(path), device="cpu")
+    state = {k: flush_subnormals(v) for k, v in load_file(str(path), device="cpu").items()}
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         raise CheckpointError(f"{path}: weights do not match the config's network: {exc}") from exc
+    flush_subnormal_weights(model)
     model.to(map_location).eval()
     return LoadedCheckpoint(model=model, metadata=meta)

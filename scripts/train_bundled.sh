@@ -4,18 +4,25 @@
 set -euo pipefail
 DATA=${DATA:-/work/data/small}
 RUNS=${RUNS:-runs}
-# 1. dataset (2 workers, ~32 min on 2 cores)
+# 1. dataset (2 workers, ~21-32 min on 2 cores)
 graspfield data build --preset small --out "$DATA" --workers 2
-# 2. hand-frame grasping field gf-grasp-v1 (v1.2; docs/MODEL_CARD.md): the full 3,000-step
+# 2. hand-frame grasping field gf-grasp-v1 v1.2 (docs/MODEL_CARD.md): the full 3,000-step
 #    schedule of gf-grasp-cpu-frame2 (grad clip 1, no weight decay on weight-norm directions),
 #    ~55 min on 1 thread; then the ex-post sampling prior (temperature 0.7), ~1 min.
 graspfield train --config gf-grasp-cpu-frame2 --data "$DATA" --out "$RUNS/gf-grasp-v3f" --bf16 --threads 1
 graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v3f/last.safetensors" --data "$DATA" \
   --out "$RUNS/gf-grasp-v3f/final.safetensors" --passes 2 --temperature 0.7 --threads 2
+# 2b. gf-grasp-v1 v1.3 (bundled): the skeleton-aware part head (gf-grasp-cpu-frame4: joint head
+#     + bone distances), warm-started from step 2's file, 4,000 steps (~56 min on 2 threads);
+#     then the sampling prior refitted (~40 s).
+graspfield train --config gf-grasp-cpu-frame4 --data "$DATA" --out "$RUNS/gf-grasp-v7" --bf16 --threads 2 \
+  --set train.init_from="$RUNS/gf-grasp-v3f/final.safetensors"
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v7/last.safetensors" --data "$DATA" \
+  --out "$RUNS/gf-grasp-v7/final.safetensors" --passes 2 --temperature 0.7 --threads 2
 # 3. the paper's baseline (parameter regression), 9 min
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
   --steps 600 --set losses.kl.weight=1e-4
-cp "$RUNS/gf-grasp-v3f/final.safetensors" model/checkpoints/gf-grasp-v1.safetensors
+cp "$RUNS/gf-grasp-v7/final.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (GF+L: one decoder, interpenetration + contact

@@ -43,6 +43,7 @@ from model.pipeline.energy import (
     pad_zones,
     penetration_energy,
     pose_prior,
+    squeeze_fingers,
     zone_attraction,
 )
 
@@ -74,6 +75,13 @@ class RefineConfig:
         thinner than its spacing (bowls, mugs: measured hands through 4 mm walls with
         5-29 cm³ of overlap and no grid penetration); the cloud's own points can.
     capsule_points : cloud points used by that term (seeded subset)
+    squeeze_rounds, squeeze_step_rad, squeeze_reach_m, squeeze_depth_m : optional, after the
+        snap: the dataset generator's GraspIt-style squeeze
+        (:func:`model.pipeline.energy.squeeze_fingers`) against the same object SDF, each
+        finger within ``squeeze_reach_m`` of the surface and not yet ``squeeze_depth_m``
+        inside flexing by ``squeeze_step_rad`` per joint and round. Off (0 rounds): 16
+        rounds on 20 unseen objects x 2 grasps left the simulation displacement at 4.8 cm
+        and lost contact in 2 of 40 grasps (docs/MODEL_CARD.md, session 8).
     snap_gap_m, snap_target_m : after the optimisation, a hand whose nearest vertex is
         between ``snap_target_m`` and ``snap_gap_m`` from the object's cloud is moved to
         ``snap_target_m`` of it (:func:`snap_to_contact`); 0 disables
@@ -96,6 +104,10 @@ class RefineConfig:
     proximity_weight: float = 0.3
     pose_weight: float = 1.0e-3
     joint_limit_weight: float = 1.0
+    squeeze_rounds: int = 0
+    squeeze_step_rad: float = 0.02
+    squeeze_reach_m: float = 0.02
+    squeeze_depth_m: float = 0.0015
 
 
 class CloudSDF:
@@ -412,6 +424,9 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
             verts = hand(work.global_orient, work.hand_pose, work.betas, work.transl).vertices
         work.transl = (work.transl + snap_to_contact(verts, np.asarray(cloud), cfg.snap_gap_m,
                                                      cfg.snap_target_m)).contiguous()
+    if cfg.squeeze_rounds > 0:
+        squeeze_fingers(hand, work, object_sdf, cfg.squeeze_step_rad,  # type: ignore[arg-type]
+                        cfg.squeeze_rounds, cfg.squeeze_reach_m, cfg.squeeze_depth_m)
     return work, final
 
 

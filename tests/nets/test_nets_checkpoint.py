@@ -81,3 +81,33 @@ def test_refuses_foreign_and_mismatched_files(saved: tuple[Path, torch.nn.Module
     save_file(load_file(str(path)), str(wrong), metadata={METADATA_KEY: json.dumps(meta)})
     with pytest.raises(CheckpointError, match="do not match"):
         load_checkpoint(wrong)
+
+
+def test_flush_subnormal_weights_keeps_outputs_and_never_makes_nan() -> None:
+    """Subnormal effective weights are zeroed (fp32 CPU matmuls slow down ~25x on them,
+    measured on gf-grasp-v1 v1.3); outputs stay the same and no row's norm becomes 0."""
+    from torch.nn.utils.parametrizations import weight_norm
+
+    from model.checkpoint import flush_subnormal_weights
+
+    torch.manual_seed(0)
+    layer = weight_norm(torch.nn.Linear(8, 4))
+    plain = torch.nn.Linear(4, 4)
+    tiny = torch.finfo(torch.float32).tiny
+    with torch.no_grad():
+        v = layer.parametrizations.weight.original1
+        v[0, :3] = 1e-40 * v[0, :3].sign()  # subnormal entries in a normal row
+        layer.parametrizations.weight.original0[2] = 1e-39  # a whole row subnormal
+        plain.weight[1, 1] = 3e-41
+        net = torch.nn.Sequential(layer, plain)
+        x = torch.randn(16, 8)
+        before = net(x)
+        assert ((layer.weight.abs() < tiny) & (layer.weight != 0)).sum() >= 3 + 8
+    assert flush_subnormal_weights(net) >= 3 + 8 + 1
+    with torch.no_grad():
+        after = net(x)
+        w = layer.weight
+    assert torch.isfinite(w).all() and torch.isfinite(after).all()
+    assert not ((w.abs() < tiny) & (w != 0)).any()
+    assert not ((plain.weight.abs() < tiny) & (plain.weight != 0)).any()
+    assert torch.allclose(before, after, atol=1e-30, rtol=0)

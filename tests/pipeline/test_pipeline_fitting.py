@@ -157,3 +157,15 @@ def test_orient_normals_by_visibility_on_a_thin_bowl() -> None:
     centroid_rule = np.mean(np.sum(np.where(np.sum(flipped * pts, 1, keepdims=True) < 0,
                                             -flipped, flipped) * true, axis=1) > 0)
     assert centroid_rule < 0.6  # what the cloud SDF used before (inner face all wrong)
+
+
+def test_refinement_squeeze_option_flexes_fingers_near_the_surface() -> None:
+    """``squeeze_rounds`` (off by default) flexes the fingers the snap left near the box."""
+    from model.pipeline.refine import RefineConfig
+
+    hand, params, _, grid = _hand_in_box(0.0)
+    plain, _ = refine_hands(hand, params, grid, RefineConfig(steps=5))
+    squeezed, _ = refine_hands(hand, params, grid, RefineConfig(steps=5, squeeze_rounds=8))
+    moved = (squeezed.hand_pose - plain.hand_pose).abs().max()
+    assert float(moved) > 0.01  # some finger flexed
+    assert torch.equal(squeezed.transl, plain.transl)  # the squeeze moves only the fingers

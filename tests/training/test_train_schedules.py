@@ -36,7 +36,8 @@ def test_mask_switches_off_when_contact_starts() -> None:
     assert loss_weights(974, 1300, losses)["mask"] == 1.0
     assert loss_weights(975, 1300, losses) == pytest.approx(
         {"kl": 0.1, "part": 0.0, "penetration": 0.0, "contact": 0.5, "mask": 0.0,
-         "frame": 0.1, "frame_kl": 1e-3})  # frame terms: used by hand-frame fields only
+         "frame": 0.1, "frame_kl": 1e-3,  # frame terms: used by hand-frame fields only
+         "joints": 1.0})  # joint regression: used by skeleton-aware part heads only
 
 
 def test_lr_halved_at_half_and_switch_off() -> None:
