@@ -120,23 +120,14 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     return meta
 
 
-def flush_subnormals(tensor: torch.Tensor) -> torch.Tensor:
-    """``tensor`` with its subnormal floats (0 < |x| < finfo.tiny) set to zero.
-
-    Trained weights hold a few thousand of them (weight decay and Adam drive unused
-    weights toward zero). On x86 CPUs an fp32 matmul that meets subnormal operands falls
-    to a microcode path: measured 54 s instead of 0.3 s for 65k decoder queries of the
-    skeleton-head gf-grasp-v1 (v1.3) in fp32. Zeroing them changes no output by more than
-    ~1e-38 relative.
-    """
-    if not tensor.is_floating_point():
-        return tensor
-    tiny = torch.finfo(tensor.dtype).tiny
-    return torch.where(tensor.abs() < tiny, torch.zeros_like(tensor), tensor)
-
-
 def flush_subnormal_weights(model: torch.nn.Module) -> int:
     """Zero the weight entries of ``model`` that are subnormal, in place; returns how many.
+
+    Trained weights hold thousands of them (weight decay and Adam drive unused weights
+    toward zero). On x86 CPUs an fp32 matmul that meets subnormal operands falls to a
+    microcode path: measured 54 s instead of 1.1 s for 65k fp32 meshing queries of the
+    skeleton-head gf-grasp-v1 (v1.3), 3.5 s instead of 0.14 s for one 8k-query decode.
+    :func:`load_checkpoint` calls this, so every loaded network is flushed once.
 
     Plain parameters are flushed directly. For weight-normalised layers (``w = g v / |v|``)
     the entries of ``v`` whose effective weight is subnormal are zeroed; ``|v|`` changes
@@ -220,7 +211,7 @@ def load_checkpoint(
     if "config" not in meta:
         raise CheckpointError(f"{path}: metadata has no config to rebuild the network from")
     model = build_model(meta["config"])
-    state = {k: flush_subnormals(v) for k, v in load_file(str(path), device="cpu").items()}
+    state = load_file(str(path), device="cpu")
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:

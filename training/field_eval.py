@@ -51,9 +51,9 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
 
     from model.checkpoint import load_checkpoint
     from model.geometry.meshing import extract_mesh
-    from model.nets.decoder import to_hand_frame
     from model.pipeline.field import LatentField, hand_frame_bounds, meshing_bounds
     from training.dataset import GraspShardDataset
+    from training.losses import joint_distance
 
     torch.manual_seed(seed)
     net = load_checkpoint(checkpoint).model.eval()
@@ -74,9 +74,8 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
             hand_means.append(latent[0, :net.hand_latent_dim])
             out = net.decode(item["query_points"][None], latent)
             if "hand_joints" in out and frame is not None:
-                target = to_hand_frame(item["joints"][None], *frame)
-                joint_err.append(float((out["hand_joints"] - target).norm(dim=-1).mean())
-                                 / GF_SCALE)
+                joint_err.append(float(joint_distance(out["hand_joints"], item["joints"][None],
+                                                      *frame)) / GF_SCALE)
             gt_h, gt_o = item["hand_sdf"], item["object_sdf"]
             near_h = gt_h.abs() < delta
             near_o = gt_o.abs() < delta

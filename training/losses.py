@@ -10,6 +10,7 @@ import torch
 from torch.nn import functional as F
 
 from model.config import GF_SCALE
+from model.nets.decoder import to_hand_frame
 
 DEFAULT_CLAMP_GF = 0.01 * GF_SCALE
 
@@ -111,6 +112,23 @@ def kl_divergence(mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
     """
     kl = 0.5 * (mu.pow(2) + torch.exp(2 * log_std) - 1.0) - log_std
     return kl.sum(dim=1).mean()
+
+
+def joint_distance(pred_joints: torch.Tensor, joints: torch.Tensor, rotation: torch.Tensor,
+                   wrist: torch.Tensor) -> torch.Tensor:
+    """Mean keypoint distance of the skeleton-aware part head's joint regression.
+
+    Parameters
+    ----------
+    pred_joints : (B, 21, 3) GF units, in the hand (wrist) frame (``out["hand_joints"]``)
+    joints : (B, 21, 3) GF units, the true keypoints in the GF frame
+    rotation, wrist : (B, 3, 3), (B, 3) the hand frame (GF units) the prediction is in
+
+    Returns
+    -------
+    () float, GF units (divide by ``GF_SCALE`` for metres)
+    """
+    return (pred_joints - to_hand_frame(joints, rotation, wrist)).norm(dim=-1).mean()
 
 
 def part_cross_entropy(part_logits: torch.Tensor, hand_part: torch.Tensor) -> torch.Tensor:

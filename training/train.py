@@ -48,7 +48,6 @@ from model.checkpoint import load_checkpoint, save_checkpoint
 from model.config import GF_SCALE
 from model.nets import build_model
 from model.nets.baseline import BaselineVAE
-from model.nets.decoder import to_hand_frame
 from training import losses as L
 from training.dataset import GraspShardDataset, manifest_info
 from training.distributed import DistInfo, barrier, cleanup, setup_distributed
@@ -295,8 +294,8 @@ class Trainer:
                 terms["part"] = L.part_cross_entropy(out["part_logits"], batch["hand_part"])
                 total = total + weights["part"] * terms["part"]
             if "hand_joints" in out and "joints" in batch:  # skeleton part head, hand frame
-                target = to_hand_frame(batch["joints"], batch["hand_rotation"], batch["wrist"])
-                terms["joints"] = (out["hand_joints"] - target).norm(dim=-1).mean()
+                terms["joints"] = L.joint_distance(out["hand_joints"], batch["joints"],
+                                                   batch["hand_rotation"], batch["wrist"])
                 total = total + weights["joints"] * terms["joints"]
             if weights["penetration"] > 0:
                 terms["penetration"] = L.interpenetration_loss(out["hand_sdf"], out["object_sdf"])

@@ -18,7 +18,6 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from model.checkpoint import flush_subnormals
 from model.geometry.frames import GF_SCALE
 from model.geometry.meshing import MeshResult, extract_mesh
 
@@ -70,16 +69,14 @@ class _BranchEvaluator:
         d = latent.shape[-1]
         z = latent.reshape(1, d).float()
         with torch.no_grad():
-            w0 = flush_subnormals(branch.layers[0].weight.float())
+            w0 = branch.layers[0].weight.float()
             # Per-point input features (scaled xyz, optional Fourier features).
             self.encode = getattr(branch, "encode_points", lambda p: p)
             self.first_xyz = w0[:, d:].T.contiguous()  # (xyz_dim, width)
             self.first_const = z @ w0[:, :d].T + branch.layers[0].bias.float()
             self.skip = int(branch.skip_layer)
-            # Subnormal weights (g * v / |v| of near-zero directions) put fp32 matmuls on
-            # the CPU's slow path: flushed here, where the evaluator's weights are made.
-            self.weights = [(flush_subnormals(layer.weight.detach()),
-                             flush_subnormals(layer.bias.detach())) for layer in branch.layers]
+            self.weights = [(layer.weight.detach(), layer.bias.detach())
+                            for layer in branch.layers]
             if self.skip > 0:
                 ws = self.weights[self.skip][0].float()
                 hidden = ws.shape[1] - d - self.first_xyz.shape[0]
