@@ -159,7 +159,9 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
     -------
     dict
         ``columns``, ``rows``, ``table`` (column -> row -> value), ``objects`` (count),
-        ``failed`` (draws with no hand surface), ``timings`` (mean seconds per stage).
+        ``failed`` (draws with no hand surface), ``timings`` (mean seconds per stage),
+        ``grasps`` (one record per GF and GF + refinement grasp: object, seed, column,
+        simulation displacement and the grasp metrics).
     """
     hand = generator.hand
     faces = np.asarray(hand.faces)
@@ -167,6 +169,7 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
     cols = {c: _Column() for c in COLUMNS}
     failed = 0
     stage_times: dict[str, list[float]] = {}
+    per_grasp: list[dict[str, Any]] = []
     for i, obj in enumerate(objects):
         obj_seed = seed + 1000 * i
         cloud, _, _ = sample_surface(obj.vertices, obj.faces, CLOUD_POINTS, obj_seed)
@@ -199,13 +202,15 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
             if before is None or after is None:
                 continue
             fv = run.fitted_vertices[g]
-            cols["GF"].add(before, run.fitted_joints[g], centre,
-                           _simulate(fv, faces, obj) if simulate else None)
+            sims = [_simulate(v, faces, obj) if simulate else None
+                    for v in (fv, grasp.hand.vertices)]
+            cols["GF"].add(before, run.fitted_joints[g], centre, sims[0])
             cols["GF"].seconds.append(without_refine / n)
-            cols["GF + refinement"].add(after, grasp.hand.joints, centre,
-                                        _simulate(grasp.hand.vertices, faces, obj)
-                                        if simulate else None)
+            cols["GF + refinement"].add(after, grasp.hand.joints, centre, sims[1])
             cols["GF + refinement"].seconds.append(total / n)
+            for column, m, sim in (("GF", before, sims[0]), ("GF + refinement", after, sims[1])):
+                per_grasp.append({"object": obj.object_id, "seed": grasp.seed,
+                                  "column": column, "simulation_cm": sim, **m.as_dict()})
         if progress is not None:
             progress(f"{obj.object_id}: {len(res.grasps)} grasps, {res.failed} failed, "
                      f"{res.timings['total']:.1f} s")
@@ -213,7 +218,8 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
     return {"columns": list(COLUMNS), "rows": list(ROWS), "table": table,
             "objects": len(objects), "samples_per_object": samples_per_object,
             "failed": failed,
-            "timings": {k: float(np.mean(v)) for k, v in stage_times.items()}}
+            "timings": {k: float(np.mean(v)) for k, v in stage_times.items()},
+            "grasps": per_grasp}
 
 
 def sample_baseline(baseline: torch.nn.Module, hand: HandModel, cloud_m: ArrayLike,

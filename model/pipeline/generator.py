@@ -65,6 +65,14 @@ class GeneratorConfig:
         grasp until the palm centre is within ``palm_reach_m`` (metres) of the object cloud
         and the mean-pose hand in the frame sinks at most ``frame_max_depth_m`` into the
         object's cloud SDF (see draw_latent)
+    sampler : "auto" (the checkpoint's grasp bank if it has one, else its Gaussian prior),
+        "bank" or "gaussian"; see ``GraspingFieldVAE.sample_latent``
+    bank_neighbours, bank_min_fingers, bank_contact_m, bank_max_depth_m : bank sampling:
+        the draw screens the ``bank_neighbours`` (None: the checkpoint's ``bank_k``) bank
+        grasps nearest by object code, each grasp's own hand placed in its frame against
+        the object's cloud SDF, and picks by seed among those with at least
+        ``bank_min_fingers`` fingers within ``bank_contact_m`` of the surface that sink at
+        most ``bank_max_depth_m`` (see draw_latent)
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
@@ -96,6 +104,11 @@ class GeneratorConfig:
     first_stage_initial_resolution: int | None = 16
     mode: str = "adaptive"
     frame_tries: int = 8
+    sampler: str = "auto"
+    bank_neighbours: int | None = None
+    bank_min_fingers: int = 3
+    bank_contact_m: float = 0.006
+    bank_max_depth_m: float = 0.005
     palm_reach_m: float = 0.05
     frame_max_depth_m: float = 0.01
     bf16: bool = True
@@ -173,6 +186,14 @@ class Generator:
         return gen
 
     @property
+    def sampler(self) -> str:
+        """The sampler draws use: "bank" (a grasp bank), "gaussian" (hand-frame fields'
+        fitted priors) or "prior" (the network's own)."""
+        if self.config.sampler != "gaussian" and getattr(self.net, "has_bank", False):
+            return "bank"
+        return "gaussian" if getattr(self.net, "has_frame", False) else "prior"
+
+    @property
     def info(self) -> dict[str, Any]:
         """Name, version, task, hand model, config summary and evaluation table."""
         meta = self.metadata
@@ -190,7 +211,7 @@ class Generator:
                        "object_points": self.num_object_points,
                        "training_steps": meta.get("training_steps"),
                        "mode": self.config.mode, "resolution": self.config.resolution,
-                       "bf16": self.config.bf16},
+                       "bf16": self.config.bf16, "sampler": self.sampler},
             "evaluation": meta.get("evaluation", {}),
         }
 
@@ -231,7 +252,8 @@ class Generator:
                     seed: int, object_sdf: CloudSDF | None = None) -> torch.Tensor:
         """One decoder latent for grasp seed ``seed``, (1, latent_dim).
 
-        Hand-frame fields: up to ``config.frame_tries`` prior draws (seeds ``seed``,
+        Checkpoints with a grasp bank (unless ``config.sampler`` is "gaussian"): see
+        :meth:`_bank_draw`. Hand-frame fields: up to ``config.frame_tries`` prior draws (seeds ``seed``,
         ``seed + 1_000_003``, ...); the first whose palm centre lies within
         ``config.palm_reach_m`` of the object cloud — and, given ``object_sdf``, whose
         mean-pose hand placed in the frame sinks at most ``config.frame_max_depth_m`` into
@@ -241,14 +263,16 @@ class Generator:
         """
         decoder = getattr(self.net, "decoder", None)
         tries = max(1, int(self.config.frame_tries))
+        if self.config.sampler != "gaussian" and getattr(self.net, "has_bank", False):
+            return self._bank_draw(object_code, seed, object_sdf)
         if getattr(decoder, "frame_head", None) is None or tries == 1:
-            return self.net.sample_latent(object_code, 1, seed)
+            return self._sample(object_code, seed)
         from scipy.spatial import cKDTree
 
         tree = cKDTree(centred_points)
         best, best_key = None, (np.inf, np.inf)
         for t in range(tries):
-            latent = self.net.sample_latent(object_code, 1, seed + 1_000_003 * t)
+            latent = self._sample(object_code, seed + 1_000_003 * t)
             rot, wrist = latent_hand_frame(self.net, latent)  # type: ignore[misc]
             palm = (rot @ self._palm_local_gf() + wrist).double().numpy() / GF_SCALE
             d = float(tree.query(palm)[0])
@@ -266,6 +290,48 @@ class Generator:
                 break
         assert best is not None
         return best
+
+    def _bank_draw(self, object_code: torch.Tensor, seed: int,
+                   object_sdf: CloudSDF | None) -> torch.Tensor:
+        """A bank grasp's latent, (1, latent_dim), screened against the object.
+
+        The ``bank_neighbours`` bank grasps nearest by object code are each placed in
+        their own wrist frame (their stored hand vertices, part-labelled) and measured with
+        the object's cloud SDF: fingers (thumb..little) with a vertex within
+        ``bank_contact_m`` of the surface, and the deepest vertex. ``seed`` picks uniformly
+        among those with >= ``bank_min_fingers`` fingers sinking <= ``bank_max_depth_m``;
+        if none qualifies, among the best quarter by (fingers, depth). Without an SDF or
+        stored hands: uniformly among the neighbours.
+        """
+        cfg = self.config
+        net = self.net
+        near = net.bank_neighbours(object_code, cfg.bank_neighbours)[0]  # type: ignore[operator]
+        latents = net.bank_latent(object_code, near)  # type: ignore[operator]
+        hands = net.bank_hand_points(near)  # type: ignore[operator]
+        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 17])
+        if hands is None or object_sdf is None or not hands.shape[1]:
+            return latents[[int(rng.integers(len(near)))]]
+        with torch.no_grad():
+            rot, wrist = net.decoder.hand_frame(latents.float())  # type: ignore[union-attr]
+            world = (hands @ rot.transpose(1, 2) + wrist[:, None, :]) / GF_SCALE
+            sdf = object_sdf(world.float()).double().numpy()  # (k, P) metres
+        parts = net.bank_hand_parts.numpy()  # type: ignore[union-attr]
+        touching = sdf <= cfg.bank_contact_m
+        fingers = np.stack([touching[:, parts == f].any(1) for f in range(1, 6)], 1).sum(1)
+        depth = np.maximum(0.0, -sdf.min(1))
+        ok = np.flatnonzero((fingers >= cfg.bank_min_fingers) & (depth <= cfg.bank_max_depth_m))
+        if not len(ok):
+            order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
+            ok = order[: max(1, len(order) // 4)]
+        return latents[[int(ok[rng.integers(len(ok))])]]
+
+    def _sample(self, object_code: torch.Tensor, seed: int,
+                sampler: str | None = None) -> torch.Tensor:
+        """One prior draw, (1, latent_dim), with ``config.sampler`` (or ``sampler``)."""
+        which = sampler or self.config.sampler
+        if which == "auto":  # networks without samplers of their own take this path
+            return self.net.sample_latent(object_code, 1, seed)
+        return self.net.sample_latent(object_code, 1, seed, sampler=which)
 
     def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
                      mode: str | None = None) -> _Decoded:
@@ -337,7 +403,8 @@ class Generator:
             code = self.net.encode_object(enc)
             # The object's own latent: the first prior draw of ``seed`` with the hand code
             # zeroed, so the object SDF does not depend on which grasps were drawn.
-            object_latent = self.net.sample_latent(code, 1, seed)[0].clone()
+            object_latent = self._sample(code, seed, "gaussian" if getattr(
+                self.net, "has_bank", False) else None)[0].clone()
             object_latent[: int(self.net.hand_latent_dim)] = 0.0
         obj_sdf = None
         sdf_cloud = centred

@@ -44,6 +44,9 @@ def evaluate(
     threads: Annotated[int, typer.Option(help="torch threads.")] = 1,
     max_grasps: Annotated[int | None, typer.Option(
         help="--task reconstruct: evaluate the first N grasps of the split.")] = None,
+    sampler: Annotated[str, typer.Option(
+        help="Grasp sampling: auto (the checkpoint's grasp bank if it has one), bank, "
+             "gaussian.")] = "auto",
 ) -> None:
     """Evaluate grasp synthesis (contact, intersection, simulation, diversity, time) or
     single-image reconstruction (--task reconstruct)."""
@@ -78,8 +81,14 @@ def evaluate(
         objs = folder_objects(objects, max_objects)  # type: ignore[arg-type]
     if not objs:
         raise typer.BadParameter("no objects to evaluate")
+    if sampler not in ("auto", "bank", "gaussian"):
+        raise typer.BadParameter(f"--sampler must be auto, bank or gaussian, got {sampler!r}")
     gen = Generator.from_checkpoint(checkpoint[0] if checkpoint else default_checkpoint(),
-                                    config=GeneratorConfig(resolution=resolution))
+                                    config=GeneratorConfig(resolution=resolution,
+                                                           sampler=sampler))
+    if sampler == "bank" and not getattr(gen.net, "has_bank", False):
+        raise typer.BadParameter("this checkpoint has no grasp bank (graspfield fit-prior "
+                                 "--bank)")
     base = load_checkpoint(baseline).model if baseline is not None else None
     report = evaluate_grasp_synthesis(gen, objs, samples_per_object, seed, base, simulate,
                                       progress=typer.echo)

@@ -114,6 +114,8 @@ def generate(
     units: Annotated[str, typer.Option(help="Units of the input file (m, cm, mm).")] = "m",
     resolution: Annotated[int, typer.Option(help="Meshing grid points per axis.")] = 128,
     threads: Annotated[int, typer.Option(help="torch threads.")] = 1,
+    sampler: Annotated[str, typer.Option(
+        help="auto (the checkpoint's grasp bank if it has one), bank or gaussian.")] = "auto",
 ) -> None:
     """Generate grasps for OBJECT_FILE; writes meshes, parameters (JSON) and a PNG preview."""
     import torch
@@ -121,10 +123,15 @@ def generate(
 
     from model.pipeline.generator import Generator, GeneratorConfig, default_checkpoint
 
+    if sampler not in ("auto", "bank", "gaussian"):
+        raise typer.BadParameter(f"--sampler must be auto, bank or gaussian, got {sampler!r}")
     torch.set_num_threads(threads)
     points, object_mesh = load_object(object_file, units, seed)
     path = checkpoint or default_checkpoint()
-    gen = Generator.from_checkpoint(path, config=GeneratorConfig(resolution=resolution))
+    gen = Generator.from_checkpoint(path, config=GeneratorConfig(resolution=resolution,
+                                                                 sampler=sampler))
+    if sampler == "bank" and gen.sampler != "bank":
+        raise typer.BadParameter(f"{path} has no grasp bank (graspfield fit-prior --bank)")
     result = gen.generate(points, num, seed, refine=refine, object_mesh=object_mesh)
     out.mkdir(parents=True, exist_ok=True)
     scene = trimesh.Scene()

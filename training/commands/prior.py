@@ -18,22 +18,39 @@ def fit_prior(
     temperature: Annotated[float, typer.Option(min=0.05, max=2.0,
                                                help="Scale of the fitted std devs.")] = 1.0,
     threads: Annotated[int, typer.Option(min=1, max=64)] = 2,
+    gaussian: Annotated[bool, typer.Option(
+        help="Fit the ex-post Gaussians (--no-gaussian keeps the checkpoint's).")] = True,
+    bank: Annotated[bool, typer.Option(
+        help="Also store a grasp bank, which sampling then draws from.")] = False,
+    bank_rotations: Annotated[int, typer.Option(
+        min=0, max=16, help="Randomly rotated copies of each bank grasp.")] = 2,
+    bank_neighbours: Annotated[int, typer.Option(
+        min=1, max=256, help="Bank grasps nearest by object code that a draw picks from.")] = 16,
 ) -> None:
-    """Fit Gaussians to the training posteriors and sample from them (training/expost.py)."""
+    """Fit the sampling priors of a hand-frame field (training/expost.py): ex-post
+    Gaussians over the training posteriors and, with --bank, a grasp bank."""
     import torch
 
     from model.checkpoint import load_checkpoint, save_checkpoint
-    from training.expost import fit_expost_prior
+    from training.expost import fit_expost_prior, fit_grasp_bank
 
+    if not gaussian and not bank:
+        raise typer.BadParameter("nothing to fit: pass --gaussian and/or --bank")
     torch.set_num_threads(threads)
     loaded = load_checkpoint(checkpoint)
+    meta = dict(loaded.metadata)
     try:
-        stats = fit_expost_prior(loaded.model, data, passes=passes, seed=seed,
-                                 temperature=temperature)
+        if gaussian:
+            stats = fit_expost_prior(loaded.model, data, passes=passes, seed=seed,
+                                     temperature=temperature)
+            meta["sampling_prior"] = {"kind": "ex-post gaussian", "data": str(data),
+                                      "passes": passes, "seed": seed, **stats}
+        if bank:
+            bstats = fit_grasp_bank(loaded.model, data, rotated_passes=bank_rotations,
+                                    neighbours=bank_neighbours, seed=seed, progress=True)
+            meta["grasp_bank"] = {"data": str(data), "seed": seed, **bstats}
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
-    meta = dict(loaded.metadata)
-    meta["sampling_prior"] = {"kind": "ex-post gaussian", "data": str(data), "passes": passes,
-                              "seed": seed, **stats}
     save_checkpoint(out, loaded.model, meta)
-    typer.echo(json.dumps(meta["sampling_prior"], indent=1))
+    typer.echo(json.dumps({k: meta[k] for k in ("sampling_prior", "grasp_bank") if k in meta},
+                          indent=1))
