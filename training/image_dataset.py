@@ -1,9 +1,11 @@
 """Grasp shards as single-image reconstruction samples (hand-root-centric camera frame).
 
-One item per grasp: one of its ``R`` renders (random view when training, view 0
-otherwise), cropped around hand and object (:mod:`model.pipeline.image_io`; the tight box
-comes from the projected hand and object surface points), resized to ``image_size``, and
-augmented when training (crop scale and centre jitter, colour jitter, Gaussian blur). The
+One item per grasp: one of its ``R`` renders, or of the extra views that
+``graspfield data add-views`` wrote beside the shards (:mod:`training.data.views`), drawn
+uniformly when training (view 0 otherwise), cropped around hand and object
+(:mod:`model.pipeline.image_io`; the tight box comes from the projected hand and object
+surface points), resized to ``image_size``, and augmented when training (crop scale and
+centre jitter, colour jitter, Gaussian blur). The
 field targets are the grasp's query points in the **camera frame relative to the hand
 root** (the wrist joint), ``R_cam (x - wrist)``, times ``GF_SCALE``; SDFs are invariant under
 that rigid motion and only scaled.
@@ -32,7 +34,8 @@ from model.pipeline.image_io import (
     tight_box,
     to_tensor,
 )
-from training.dataset import FAR_PART, GraspShardDataset
+from training.data.views import VIEW_KEYS, view_count, views_path
+from training.dataset import FAR_PART, GraspShardDataset, read_shard
 
 IMAGE_KEYS = ("rgb", "cam_K", "cam_T")
 ITEM_KEYS = ("query_points", "hand_sdf", "object_sdf", "hand_part", "object_points",
@@ -78,14 +81,20 @@ class ImageGraspDataset(GraspShardDataset):
         Shards kept open per process.
     extra_keys : tuple of str
         More shard arrays to read for :meth:`grasp` (e.g. hand parameters for evaluation).
+    extra_views : bool
+        When augmenting, also draw from the shards' extra views (``<root>/views/``, see
+        :mod:`training.data.views`) where they exist; ignored without ``augment``.
 
     Notes
     -----
     Items: ``image`` (3, S, S) float32 RGB in [0, 1]; ``query_points`` (Q, 3), ``hand_sdf``,
     ``object_sdf`` (Q,) GF units; ``hand_part`` (Q,) int64 (−1 far from the hand);
     ``object_points`` (N, 3) GF units, object frame; ``hand_joints`` (21, 3) GF units,
-    hand-root camera frame; ``cam_rotation`` (3, 3) world→camera; ``wrist_world`` (3,)
-    metres; ``crop_box`` (4,) pixels; ``view`` () and ``index`` () int64.
+    hand-root camera frame, also as ``joints`` with the identity frame ``hand_rotation``
+    (3, 3) and ``wrist`` (3,) zeros (the trainer's joint-head loss, decoder
+    ``part_joints``); ``cam_rotation`` (3, 3) world→camera; ``wrist_world`` (3,)
+    metres; ``crop_box`` (4,) pixels; ``view`` () and ``index`` () int64 (views ``>= R`` are the
+    extra views, ``R + v`` for side-file view ``v``).
     """
 
     def __init__(self, root: str | Path, split: str, image_size: int = 128,
@@ -93,7 +102,8 @@ class ImageGraspDataset(GraspShardDataset):
                  augment: bool = False, seed: int = 0, max_grasps: int | None = None,
                  crop_scale: tuple[float, float] = (1.15, 1.45), crop_shift: float = 0.08,
                  colour: float = 0.3, blur_prob: float = 0.3, blur_radius: float = 1.5,
-                 cache_shards: int = 2, extra_keys: tuple[str, ...] = ()):
+                 cache_shards: int = 2, extra_keys: tuple[str, ...] = (),
+                 extra_views: bool = True):
         super().__init__(root, split, queries_per_grasp=queries_per_grasp,
                          object_points=object_points, seed=seed, max_grasps=max_grasps,
                          cache_shards=cache_shards)
@@ -109,6 +119,28 @@ class ImageGraspDataset(GraspShardDataset):
         self.colour = float(colour)
         self.blur_prob = float(blur_prob)
         self.blur_radius = float(blur_radius)
+        # Extra views per shard (0: none or not used); their arrays are memory-mapped.
+        self.extra_view_counts = [view_count(self.root, p.stem) if (augment and extra_views)
+                                  else 0 for p in self.paths]
+        self._view_arrays: dict[int, dict[str, np.ndarray]] = {}
+
+    @property
+    def num_extra_views(self) -> int:
+        """Extra views per grasp available to this set (the smallest over its shards)."""
+        return min(self.extra_view_counts) if self.extra_view_counts else 0
+
+    def view_arrays(self, s: int, view: int) -> tuple[Mapping[str, np.ndarray], int]:
+        """Where view ``view`` of shard ``s`` lives: (arrays with ``rgb``, ``cam_K``,
+        ``cam_T``, index along their view axis) — the shard itself for ``view < R``, else
+        its side file."""
+        arr = self._shard(s)
+        renders = int(arr["rgb"].shape[1])
+        if view < renders:
+            return arr, view
+        if s not in self._view_arrays:
+            self._view_arrays[s] = read_shard(views_path(self.root, self.paths[s].stem),
+                                              VIEW_KEYS)
+        return self._view_arrays[s], view - renders
 
     def grasp(self, i: int) -> tuple[dict[str, np.ndarray], int]:
         """The raw shard arrays and the grasp's row in them (for evaluation)."""
@@ -116,10 +148,15 @@ class ImageGraspDataset(GraspShardDataset):
         return self._shard(s), g
 
     def crop_box(self, arr: Mapping[str, np.ndarray], g: int, view: int,
-                 rng: np.random.Generator | None) -> tuple[float, float, float, float]:
-        """The square crop of grasp ``g``, ``view`` (jittered when ``rng`` is given)."""
+                 rng: np.random.Generator | None,
+                 cams: Mapping[str, np.ndarray] | None = None
+                 ) -> tuple[float, float, float, float]:
+        """The square crop of grasp ``g``, ``view`` (jittered when ``rng`` is given);
+        the camera comes from ``cams`` (``cam_K``, ``cam_T``) when given, else ``arr``."""
+        cams = arr if cams is None else cams
         pts = np.concatenate([arr["hand_points"][g][::4], arr["object_points"][g][::4]])
-        uv = project_points(pts.astype(np.float64), arr["cam_K"][g][view], arr["cam_T"][g][view])
+        uv = project_points(pts.astype(np.float64), cams["cam_K"][g][view],
+                            cams["cam_T"][g][view])
         if rng is None:
             return square_box(tight_box(uv), DEFAULT_CROP_SCALE)
         scale = rng.uniform(*self.crop_scale)
@@ -127,9 +164,10 @@ class ImageGraspDataset(GraspShardDataset):
         return square_box(tight_box(uv), scale, shift)  # type: ignore[arg-type]
 
     def _image(self, arr: Mapping[str, np.ndarray], g: int, view: int,
-               rng: np.random.Generator | None) -> tuple[torch.Tensor, tuple[float, ...]]:
-        box = self.crop_box(arr, g, view, rng)
-        crop = crop_resize(np.asarray(arr["rgb"][g][view]), box, self.image_size)
+               rng: np.random.Generator | None, cams: Mapping[str, np.ndarray]
+               ) -> tuple[torch.Tensor, tuple[float, ...]]:
+        box = self.crop_box(arr, g, view, rng, cams)
+        crop = crop_resize(np.asarray(cams["rgb"][g][view]), box, self.image_size)
         if rng is not None:
             lo, hi = 1.0 - self.colour, 1.0 + self.colour
             for enhancer in (ImageEnhance.Brightness, ImageEnhance.Contrast, ImageEnhance.Color):
@@ -143,11 +181,12 @@ class ImageGraspDataset(GraspShardDataset):
         s, g = self.index[i]
         arr = self._shard(s)
         rng = np.random.default_rng([self.seed, self.epoch, i])
-        views = int(arr["rgb"].shape[1])
+        views = int(arr["rgb"].shape[1]) + self.extra_view_counts[s]
         view = int(rng.integers(views)) if self.augment else 0
-        image, box = self._image(arr, g, view, rng if self.augment else None)
+        cams, local_view = self.view_arrays(s, view)
+        image, box = self._image(arr, g, local_view, rng if self.augment else None, cams)
         wrist = np.asarray(arr["hand_joints"][g][0], dtype=np.float64)
-        rot, shift = camera_root_transform(arr["cam_T"][g][view], wrist)
+        rot, shift = camera_root_transform(cams["cam_T"][g][local_view], wrist)
 
         def to_frame(x: np.ndarray) -> torch.Tensor:
             rel = np.asarray(x, dtype=np.float64) @ rot.T + shift
@@ -162,6 +201,7 @@ class ImageGraspDataset(GraspShardDataset):
         obj_sel = np.sort(rng.choice(n_obj, size=self.num_object_points,
                                      replace=self.num_object_points > n_obj))
         obj = arr["object_points"][g][obj_sel].astype(np.float32) * np.float32(GF_SCALE)
+        joints = to_frame(arr["hand_joints"][g])
         return {
             "image": image,
             "query_points": to_frame(arr["query_points"][g][sel]),
@@ -171,7 +211,13 @@ class ImageGraspDataset(GraspShardDataset):
                                            * np.float32(GF_SCALE)),
             "hand_part": torch.from_numpy(part),
             "object_points": torch.from_numpy(obj),
-            "hand_joints": to_frame(arr["hand_joints"][g]),
+            "hand_joints": joints,
+            # The trainer's joint-head loss (decoder ``part_joints``) reads ``joints`` in the
+            # frame (``hand_rotation``, ``wrist``): here the identity at the root, since the
+            # query points are already hand-root-relative.
+            "joints": joints,
+            "hand_rotation": torch.eye(3),
+            "wrist": torch.zeros(3),
             "cam_rotation": torch.from_numpy(rot.astype(np.float32)),
             "wrist_world": torch.from_numpy(wrist.astype(np.float32)),
             "crop_box": torch.tensor(box, dtype=torch.float32),
@@ -184,8 +230,10 @@ def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
                  ) -> tuple[ImageGraspDataset, ImageGraspDataset | None]:
     """Train (augmented) and validation (plain, ``data.val_grasps``) sets of a preset's
     ``data`` section: ``image_size``, ``queries_per_grasp``, ``object_points``,
-    ``augment`` (default true) and optional ``crop_scale``, ``crop_shift``, ``colour``,
-    ``blur_prob``. The validation set is None when the dataset has no val split."""
+    ``augment`` (default true), ``extra_views`` (default true: draw training images from
+    the extra views too where ``graspfield data add-views`` wrote them) and optional
+    ``crop_scale``, ``crop_shift``, ``colour``, ``blur_prob``. The validation set is None
+    when the dataset has no val split."""
     dcfg = config["data"]
     common: dict[str, Any] = {
         "image_size": int(dcfg.get("image_size", 128)),
@@ -194,7 +242,7 @@ def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
     }
     aug = {k: dcfg[k] for k in ("crop_scale", "crop_shift", "colour", "blur_prob") if k in dcfg}
     train = ImageGraspDataset(root, "train", augment=bool(dcfg.get("augment", True)), seed=seed,
-                              **common, **aug)
+                              extra_views=bool(dcfg.get("extra_views", True)), **common, **aug)
     try:
         val: ImageGraspDataset | None = ImageGraspDataset(
             root, "val", augment=False, seed=seed + 1,

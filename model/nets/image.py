@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from model.nets.decoder import build_decoder
+from model.nets.decoder import NUM_JOINTS, build_decoder
 from model.nets.pointnet import ResnetPointnet
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -175,11 +175,19 @@ class ImageGraspField(nn.Module):
     decoder : mapping, optional
         :func:`model.nets.decoder.build_decoder` config (``branches`` 1 or 2 = "2De").
         ``hand_frame`` is not supported here (the frame is already hand-root-centric).
+    joint_head : mapping, optional
+        With it (``hidden``: 256), an MLP regresses the 21 hand joints (GF units,
+        hand-root camera frame) from the image code, output ``hand_joints``: the trainer's
+        joint loss (``losses.joints``) then supervises the image encoder directly with the
+        hand pose, a denser signal than the SDFs alone. The decoder's linear part head is
+        kept (the decoder's own ``part_joints`` head also reads the latent, but its
+        skeleton-aware part features cost ~35 % of a CPU training step).
     """
 
     def __init__(self, image_dim: int = 256, image_encoder: Mapping[str, Any] | None = None,
                  known_object: Mapping[str, Any] | None = None,
-                 decoder: Mapping[str, Any] | None = None):
+                 decoder: Mapping[str, Any] | None = None,
+                 joint_head: Mapping[str, Any] | None = None):
         super().__init__()
         enc = dict(image_encoder or {})
         self.image_dim = int(image_dim)
@@ -199,6 +207,12 @@ class ImageGraspField(nn.Module):
                              "supported")
         self.latent_dim = self.image_dim + self.object_dim
         self.decoder = build_decoder(self.latent_dim, dec)
+        self.joint_head: nn.Module | None = None
+        if joint_head:
+            hidden = int(dict(joint_head).get("hidden", 256))
+            self.joint_head = nn.Sequential(
+                nn.Linear(self.latent_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden),
+                nn.ReLU(), nn.Linear(hidden, 3 * NUM_JOINTS))
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> ImageGraspField:
@@ -206,7 +220,7 @@ class ImageGraspField(nn.Module):
         return cls(image_dim=int(cfg.get("image_dim", 256)),
                    image_encoder=cfg.get("image_encoder"),
                    known_object=cfg.get("known_object"),
-                   decoder=cfg.get("decoder"))
+                   decoder=cfg.get("decoder"), joint_head=cfg.get("joint_head"))
 
     @property
     def needs_object(self) -> bool:
@@ -240,7 +254,19 @@ class ImageGraspField(nn.Module):
         query points (B, Q, 3) of the hand-root-centric camera frame (GF units)."""
         return self.decoder(query_points, latent)
 
+    def predict_joints(self, latent: torch.Tensor) -> torch.Tensor:
+        """(B, latent_dim) -> (B, 21, 3) hand joints, GF units, hand-root camera frame
+        (needs ``joint_head``)."""
+        if self.joint_head is None:
+            raise ValueError("this network has no joint_head")
+        return self.joint_head(latent).reshape(latent.shape[0], NUM_JOINTS, 3)
+
     def forward(self, image: torch.Tensor, query_points: torch.Tensor,
                 object_points: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """Training pass: :meth:`encode` then :meth:`decode` (same shapes and units)."""
-        return dict(self.decode(query_points, self.encode(image, object_points)))
+        """Training pass: :meth:`encode` then :meth:`decode` (same shapes and units), plus
+        ``hand_joints`` (B, 21, 3) with a ``joint_head``."""
+        latent = self.encode(image, object_points)
+        out = dict(self.decode(query_points, latent))
+        if self.joint_head is not None and "hand_joints" not in out:
+            out["hand_joints"] = self.predict_joints(latent)
+        return out

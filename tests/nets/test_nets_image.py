@@ -126,3 +126,23 @@ def test_pretrained_path_in_config_is_loaded(tmp_path: Path) -> None:
     cfg["model"]["decoder"].update(width=32, num_layers=2, skip_layer=0)
     net = build_model(cfg)
     assert torch.equal(net.image_encoder.layer1[0].conv1.weight, state["layer1.0.conv1.weight"])
+
+
+def test_joint_head_regresses_joints_from_the_image_code() -> None:
+    cfg = _tiny("gf-recon-cpu")
+    cfg["model"]["joint_head"] = {"hidden": 16}
+    net = build_model(cfg)
+    assert isinstance(net, ImageGraspField) and net.joint_head is not None
+    image, queries = torch.rand(2, 3, 64, 64), torch.rand(2, 5, 3)
+    out = net(image, queries)
+    assert out["hand_joints"].shape == (2, 21, 3)
+    latent = net.encode(image)
+    torch.testing.assert_close(net.predict_joints(latent), out["hand_joints"])
+    # The joint loss reaches the image encoder (the point of the head).
+    out["hand_joints"].square().sum().backward()
+    assert net.image_encoder.fc.weight.grad is not None
+    assert float(net.image_encoder.fc.weight.grad.abs().sum()) > 0
+    plain = build_model(_tiny("gf-recon-cpu"))
+    assert "hand_joints" not in plain(image, queries)
+    with pytest.raises(ValueError, match="joint_head"):
+        plain.predict_joints(plain.encode(image))

@@ -102,3 +102,33 @@ def card(
 
     write_card(data, out, figure, command)
     typer.echo(f"wrote {out} and {figure}")
+
+
+@app.command("add-views")
+def add_views_command(
+    data: Annotated[Path, typer.Argument(help="Dataset directory (built, with objects/).")],
+    views: Annotated[int, typer.Option(min=1, max=256, help="Extra renders per grasp.")] = 8,
+    split: Annotated[list[str] | None, typer.Option(
+        help="Split(s) to render (repeatable; default: train).")] = None,
+    workers: Annotated[int, typer.Option(min=1, max=64, help="Processes (1 torch thread each).")] = 1,
+) -> None:
+    """Render extra random views of every grasp into ``DATA/views/`` (resumes; deterministic)."""
+    from training.data.views import add_views
+
+    start = time.perf_counter()
+    grasps = 0
+
+    def progress(side: dict) -> None:
+        nonlocal grasps
+        grasps += int(side["grasps"])
+        typer.echo(f"{side['shard']}: {side['grasps']} grasps x {side['views']} views "
+                   f"({time.perf_counter() - start:.0f} s)")
+
+    try:
+        written = add_views(data, views=views, splits=tuple(split or ("train",)),
+                            workers=workers, progress=progress)
+    except (FileNotFoundError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"wrote {len(written)} side files, {grasps} grasps x {views} views in "
+               f"{time.perf_counter() - start:.0f} s")
