@@ -6,7 +6,8 @@
 Objects: procedural objects of every category from an object-set seed the dataset builds
 do not use (default 7; the presets build with seed 0), so no checkpoint has seen them. For
 each object the Generator runs once per setting with the same seed, so decoding, meshing
-and the fit are identical and only the refinement differs. Prints the means of contact,
+and the fit are identical and only the refinement differs (with --gen-set, Generator
+settings of the variant, the draws may differ too). Prints the means of contact,
 fingers in contact, depth, volume and simulation displacement of the refined grasps for
 the reference and the variant, and the share of grasps that hold.
 """
@@ -40,6 +41,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=2, help="grasps per object")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="RefineConfig field of the variant (repeatable)")
+    parser.add_argument("--gen-set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="GeneratorConfig field of the variant (repeatable; e.g. "
+                             "bank_min_fingers=4); the draws then differ too")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", type=Path, default=None, help="JSON report")
     args = parser.parse_args()
@@ -63,10 +67,12 @@ def main() -> None:
     faces = np.asarray(gen.hand.faces)
     reference = dataclasses.replace(gen.config.refine)
     variant = dataclasses.replace(reference, **_parse_sets(args.set))
+    gen_configs = {"reference": dataclasses.replace(gen.config),
+                   "variant": dataclasses.replace(gen.config, **_parse_sets(args.gen_set))}
     rows: dict[str, dict[str, list[float]]] = {}
     stages: dict[str, list[list[float]]] = {}
     for name, cfg in (("reference", reference), ("variant", variant)):
-        gen.config.refine = cfg
+        gen.config = dataclasses.replace(gen_configs[name], refine=cfg)
         got = rows.setdefault(name, {k: [] for k in ("contact", "fingers", "depth", "volume",
                                                      "simulation", "refine_s")})
         for i, obj in enumerate(objects):
@@ -91,7 +97,8 @@ def main() -> None:
                     grasp.hand.vertices, faces, obj.vertices, obj.faces,
                     gravity=(0.0, 0.0, -9.8)).displacement_cm)
                 got["refine_s"].append(res.timings.get("refine", 0.0) / max(len(res.grasps), 1))
-    print(f"{len(objects)} objects x {args.samples} grasps; variant: {' '.join(args.set)}")
+    print(f"{len(objects)} objects x {args.samples} grasps; variant: "
+          f"{' '.join(args.set + args.gen_set)}")
     print(f"{'':24s} {'reference':>12s} {'variant':>12s}")
     for key in ("contact", "fingers", "depth", "volume", "simulation", "refine_s"):
         a, b = (float(np.mean(rows[n][key])) for n in ("reference", "variant"))
@@ -106,7 +113,8 @@ def main() -> None:
         share = 100 * np.asarray(table).mean(0)
         print(f"{stage:10s} " + " ".join(f"{v:7.0f}" for v in share))
     if args.out is not None:
-        args.out.write_text(json.dumps({"sets": args.set, "rows": rows, "stages": stages},
+        args.out.write_text(json.dumps({"sets": args.set, "gen_sets": args.gen_set,
+                                        "rows": rows, "stages": stages},
                                        indent=1))
 
 if __name__ == "__main__":

@@ -85,6 +85,20 @@ class RefineConfig:
     snap_gap_m, snap_target_m : after the optimisation, a hand whose nearest vertex is
         between ``snap_target_m`` and ``snap_gap_m`` from the object's cloud is moved to
         ``snap_target_m`` of it (:func:`snap_to_contact`); 0 disables
+    grip_depth_m : the optimisation sees the object eroded by this much (pads are pulled to
+        this depth inside the surface, penetration and the capsule term start below it).
+        A rigid hand that only touches exerts no grip in the physics test (the object
+        slides out between fingers that touch it); the dataset's accepted grasps sit
+        ~2 mm deep. 2 mm against 0 (bundled v1.4, its grasp bank; 20 unseen procedural
+        objects x 2, ``scripts/ab_refine.py``): simulation 3.41 -> 2.72 cm, held (< 2 cm)
+        50 -> 65 %, depth 0.22 -> 0.35 cm, volume 2.81 -> 4.44 cm³ (medians 0.00 -> 0.81);
+        on the small test split (20 x 2): simulation 4.08 -> 3.59 cm, volume 1.18 -> 1.60
+        cm³, depth 0.15 -> 0.29 cm. 0 restores the touch-only refinement
+    grip_pads_only : the erosion applies to the fingertip and palm pads (the contact
+        zones) only; the rest of the hand keeps the true surface, and push-out and the
+        capsule term are unchanged (False, default: the whole hand sees the eroded
+        object). Pads only, 2 / 3 mm, same A/B: simulation 3.28 / 3.00 cm, volume 2.95 /
+        3.46 cm³
     penetration_weight, contact_weight, proximity_weight, pose_weight, joint_limit_weight
         Weights; penetration, contact and proximity are in cm².
     """
@@ -108,6 +122,8 @@ class RefineConfig:
     squeeze_step_rad: float = 0.02
     squeeze_reach_m: float = 0.02
     squeeze_depth_m: float = 0.0015
+    grip_depth_m: float = 0.002
+    grip_pads_only: bool = False
 
 
 class CloudSDF:
@@ -374,12 +390,17 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
     with torch.no_grad():
         fit_vertices = hand(start.global_orient, start.hand_pose, start.betas,
                             start.transl).vertices
-    shift = push_out(fit_vertices, object_sdf, cfg.push_out_iters, cfg.push_out_margin_m)
+    zones = contact_zones(hand)
+    grip_all = 0.0 if cfg.grip_pads_only else float(cfg.grip_depth_m)
+    grip = torch.full((hand.num_vertices,), grip_all)
+    if cfg.grip_pads_only and cfg.grip_depth_m:
+        grip[torch.cat(zones)] = float(cfg.grip_depth_m)
+    shift = push_out(fit_vertices, object_sdf, cfg.push_out_iters,
+                     cfg.push_out_margin_m + grip_all)
     work.transl = (work.transl + shift).contiguous()
     fit_vertices = fit_vertices + shift[:, None, :]  # the proximity term anchors here
     with torch.no_grad():
-        sdf0 = object_sdf(fit_vertices)  # type: ignore[operator]
-    zones = contact_zones(hand)
+        sdf0 = object_sdf(fit_vertices) + grip  # type: ignore[operator]
     zone_index, zone_mask = pad_zones(zones)
     # Only pads already near the surface are pulled: the fit decides which fingers grasp.
     active = torch.stack([sdf0[:, z].abs().min(1).values < cfg.contact_reach_m for z in zones],
@@ -395,12 +416,14 @@ def refine_hands(hand: HandModel, params: HandParameters, object_sdf: object,
         rng = np.random.default_rng(0)
         pick = rng.choice(len(cloud), min(cfg.capsule_points, len(cloud)), replace=False)
         cloud_t = torch.as_tensor(np.asarray(cloud)[np.sort(pick)], dtype=torch.float32)
-        caps = (*hand_capsules(hand), cloud_t[None].expand(len(start.transl), -1, -1))
+        seg_a, seg_b, radii = hand_capsules(hand)
+        caps = (seg_a, seg_b, (radii - grip_all).clamp_min(0.0),
+                cloud_t[None].expand(len(start.transl), -1, -1))
 
     def energy(p: HandParameters) -> torch.Tensor:
         out = hand(p.global_orient, p.hand_pose, p.betas, p.transl)
         verts = out.vertices
-        sdf = object_sdf(verts)  # type: ignore[operator]
+        sdf = object_sdf(verts) + grip  # type: ignore[operator]
         e = cfg.penetration_weight * CM2_PER_M2 * penetration_energy(sdf) / math.sqrt(sdf.shape[1])
         if caps is not None:
             a, b, r, pts = caps

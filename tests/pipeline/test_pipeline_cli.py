@@ -83,3 +83,19 @@ def test_eval_objects_folder_and_bench(tiny_checkpoint: Path, tmp_path: Path) ->
     assert bench["dense_queries"] in (64**3, 2 * 64**3)
     assert bench["adaptive_queries"] < bench["dense_queries"]
     assert "speed-up" in res.output
+
+
+def test_eval_set_overrides_generator_and_refine_settings() -> None:
+    import pytest
+    import typer
+
+    from model.pipeline.generator import GeneratorConfig
+    from training.commands.evaluate import _generator_config
+
+    cfg = _generator_config(GeneratorConfig(), ["refine.grip_depth_m=0.003", "frame_tries=4",
+                                                "refine.grip_pads_only=true"])
+    assert cfg.refine.grip_depth_m == 0.003 and cfg.refine.grip_pads_only is True
+    assert cfg.frame_tries == 4 and cfg.fit == GeneratorConfig().fit
+    for bad in ("refine.no_such=1", "nope=1", "refine.steps", "a.b.c=1"):
+        with pytest.raises(typer.BadParameter):
+            _generator_config(GeneratorConfig(), [bad])

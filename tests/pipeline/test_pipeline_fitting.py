@@ -103,23 +103,29 @@ def test_push_out_moves_a_sunk_hand_out_along_the_normal() -> None:
 
 def test_refinement_undoes_a_hand_sunk_3_cm() -> None:
     """The measured failure of the fitted GF hands: centimetres inside the object."""
+    from model.pipeline.refine import RefineConfig
+
     hand, params, box, grid = _hand_in_box(0.03)
     refined, _ = refine_hands(hand, params, grid)
     with torch.no_grad():
         after_v = hand(refined.global_orient, refined.hand_pose, refined.betas,
                        refined.transl).vertices[0].numpy()
     after = grasp_metrics(after_v, hand.faces, hand.vertex_parts, box.vertices, box.faces)
-    assert after.penetration_depth_cm < 0.2, after
+    grip_cm = RefineConfig().grip_depth_m * 100  # the default grip presses 2 mm in
+    assert after.penetration_depth_cm < 0.2 + grip_cm, after
     assert after.in_contact
 
 
 def test_refinement_removes_penetration_and_keeps_contact() -> None:
-    """A hand pressed 5 mm into a box: refinement leaves < 1 mm depth and stays in contact."""
+    """A hand pressed 5 mm into a box: refinement without grip leaves < 1 mm depth and
+    stays in contact."""
+    from model.pipeline.refine import RefineConfig
+
     hand, params, box, grid = _hand_in_box(0.005)
     with torch.no_grad():
         before_v = hand(params.global_orient, params.hand_pose, params.betas,
                         params.transl).vertices[0].numpy()
-    refined, _ = refine_hands(hand, params, grid)
+    refined, _ = refine_hands(hand, params, grid, RefineConfig(grip_depth_m=0.0))
     with torch.no_grad():
         after_v = hand(refined.global_orient, refined.hand_pose, refined.betas,
                        refined.transl).vertices[0].numpy()
@@ -169,3 +175,22 @@ def test_refinement_squeeze_option_flexes_fingers_near_the_surface() -> None:
     moved = (squeezed.hand_pose - plain.hand_pose).abs().max()
     assert float(moved) > 0.01  # some finger flexed
     assert torch.equal(squeezed.transl, plain.transl)  # the squeeze moves only the fingers
+
+
+def test_refinement_grip_depth_presses_the_pads_in() -> None:
+    """``grip_depth_m``: the pads end that much inside (the hand grips in the physics
+    test), where the default leaves them at the surface; the back of the hand stays out."""
+    from model.pipeline.refine import RefineConfig, contact_zones
+
+    hand, params, box, grid = _hand_in_box(0.0)
+    pads = torch.cat(contact_zones(hand))
+    depths = {}
+    for grip in (0.0, 0.003):
+        refined, _ = refine_hands(hand, params, grid, RefineConfig(grip_depth_m=grip))
+        with torch.no_grad():
+            v = hand(refined.global_orient, refined.hand_pose, refined.betas,
+                     refined.transl).vertices
+            sdf = grid(v)[0]
+        depths[grip] = (float(-sdf[pads].min()), float(-sdf.min()))
+    assert depths[0.003][0] > depths[0.0][0] + 0.001  # pads pressed in by > 1 mm more
+    assert depths[0.003][1] < 0.006  # nothing far deeper than the grip

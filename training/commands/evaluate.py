@@ -21,7 +21,7 @@ intersection, contact — aligned as the paper and unaligned (:mod:`training.rec
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -47,6 +47,9 @@ def evaluate(
     sampler: Annotated[str, typer.Option(
         help="Grasp sampling: auto (the checkpoint's grasp bank if it has one), bank, "
              "gaussian.")] = "auto",
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="GeneratorConfig override FIELD=VALUE or refine.FIELD=VALUE (YAML "
+                      "value), e.g. --set refine.grip_depth_m=0.002; repeatable.")] = None,
 ) -> None:
     """Evaluate grasp synthesis (contact, intersection, simulation, diversity, time) or
     single-image reconstruction (--task reconstruct)."""
@@ -83,9 +86,10 @@ def evaluate(
         raise typer.BadParameter("no objects to evaluate")
     if sampler not in ("auto", "bank", "gaussian"):
         raise typer.BadParameter(f"--sampler must be auto, bank or gaussian, got {sampler!r}")
+    gen_config = _generator_config(GeneratorConfig(resolution=resolution, sampler=sampler),
+                                   set_ or [])
     gen = Generator.from_checkpoint(checkpoint[0] if checkpoint else default_checkpoint(),
-                                    config=GeneratorConfig(resolution=resolution,
-                                                           sampler=sampler))
+                                    config=gen_config)
     if sampler == "bank" and not getattr(gen.net, "has_bank", False):
         raise typer.BadParameter("this checkpoint has no grasp bank (graspfield fit-prior "
                                  "--bank)")
@@ -98,6 +102,30 @@ def evaluate(
     json_path, md_path = save_report(report, out)
     typer.echo(markdown_table(report))
     typer.echo(f"wrote {json_path} and {md_path}")
+
+
+def _generator_config(config: Any, overrides: list[str]) -> Any:
+    """``config`` with ``FIELD=VALUE`` / ``refine.FIELD=VALUE`` / ``fit.FIELD=VALUE``
+    overrides (values parsed as YAML); unknown fields are refused."""
+    import dataclasses
+
+    import yaml
+
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise typer.BadParameter(f"--set expects FIELD=VALUE, got {item!r}")
+        *path, name = key.strip().split(".")
+        if len(path) > 1:
+            raise typer.BadParameter(f"--set {key}: at most one dot (e.g. refine.steps)")
+        target = getattr(config, path[0], None) if path else config
+        if target is None or not dataclasses.is_dataclass(target) \
+                or name not in {f.name for f in dataclasses.fields(target)}:
+            raise typer.BadParameter(f"--set {key}: no such generator setting")
+        value = yaml.safe_load(raw)
+        updated = dataclasses.replace(target, **{name: value})
+        config = dataclasses.replace(config, **{path[0]: updated}) if path else updated
+    return config
 
 
 def _evaluate_reconstruction(checkpoints: list[Path], data: Path | None, split: str, out: Path,
