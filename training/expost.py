@@ -49,144 +49,112 @@ def gaussian_fit(samples: torch.Tensor, shrinkage: float = 0.05, scale: float = 
 
 
 @torch.no_grad()
-def training_posteriors(net: Any, data: Path, passes: int = 2, seed: int = 0,
-                        max_grasps: int | None = None, batch_size: int = 16,
-                        rotate: bool = True, progress: bool = False) -> dict[str, torch.Tensor]:
-    """Posterior means, object codes and wrist frames of the train split's grasps.
+def posterior_means(net: Any, data: Path, passes: int = 2, seed: int = 0,
+                    max_grasps: int | None = None, batch_size: int = 16
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Posterior means of ``z_hand`` and of the frame prior's ``u`` over the train split.
 
-    Each grasp is seen ``passes`` times, with the random rotations used in training when
-    ``rotate`` (else in its object frame, once is enough).
+    Each grasp is seen ``passes`` times with the random rotations used in training.
 
     Returns
     -------
-    dict of float32 tensors, N = passes x grasps rows
-        ``z`` (N, hand_latent_dim) posterior means of ``z_hand``; ``u`` (N, frame latent)
-        the frame prior's posterior means; ``code`` (N, object_dim) object codes;
-        ``frame`` (N, 9) ``frame_vector(R, wrist)``, GF units.
+    z_means (N, hand_latent_dim), u_means (N, frame latent) float32
     """
     from torch.utils.data import DataLoader
-    from tqdm import tqdm
 
     from training.dataset import GraspShardDataset
 
     ds = GraspShardDataset(data, "train", queries_per_grasp=0, object_points=1024,
-                           hand_points=1024, rotate=rotate, seed=seed, with_frame=True,
+                           hand_points=1024, rotate=True, seed=seed, with_frame=True,
                            max_grasps=max_grasps)
-    out: dict[str, list[torch.Tensor]] = {"z": [], "u": [], "code": [], "frame": []}
-    passes = max(int(passes), 1)
-    bar = tqdm(total=passes * len(ds), desc="posteriors", unit="grasp", disable=not progress)
-    for p in range(passes):
+    zs, us = [], []
+    for p in range(max(int(passes), 1)):
         ds.set_epoch(p)
         for batch in DataLoader(ds, batch_size=batch_size, shuffle=False):
             frame = (batch["hand_rotation"], batch["wrist"])
             code = net.encode_object(batch["object_points"])
-            mu, _ = net._encode_hand(batch["hand_points"], code, frame)
-            fvec = frame_vector(*frame)
-            fmu, _ = net.frame_prior.encode(fvec, code)
-            out["z"].append(mu.float())
-            out["u"].append(fmu.float())
-            out["code"].append(code.float())
-            out["frame"].append(fvec.float())
-            bar.update(len(code))
-    bar.close()
-    return {k: torch.cat(v) for k, v in out.items()}
-
-
-def posterior_means(net: Any, data: Path, passes: int = 2, seed: int = 0,
-                    max_grasps: int | None = None, batch_size: int = 16
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Posterior means of ``z_hand`` and of the frame prior's ``u`` over the train split
-    (rotated passes, see :func:`training_posteriors`): (N, hand_latent_dim), (N, u dim)."""
-    post = training_posteriors(net, data, passes, seed, max_grasps, batch_size)
-    return post["z"], post["u"]
+            mu, _ = net.encode(batch["object_points"], batch["hand_points"], frame)
+            fmu, _ = net.frame_prior.encode(frame_vector(*frame), code)
+            zs.append(mu.float())
+            us.append(fmu.float())
+    return torch.cat(zs), torch.cat(us)
 
 
 @torch.no_grad()
-def bank_hands(data: Path, max_grasps: int | None = None, vertex_stride: int = 8,
-               hand: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """The train split's hands as vertex subsets in their own wrist frames.
-
-    Parameters
-    ----------
-    data : dataset directory
-    max_grasps : int, optional
-        Only the first grasps (in :class:`training.dataset.GraspShardDataset` order).
-    vertex_stride : int
-        Every ``vertex_stride``-th vertex of the hand model is kept.
-    hand : HandModel, optional (default: the bundled open hand)
-
-    Returns
-    -------
-    hands (G, P, 3) float32, GF units, in each grasp's wrist frame
-    ``(x - wrist) @ R``; parts (P,) int64 part labels (0 palm, 1 thumb ... 5 little).
-    """
-    from model.config import GF_SCALE
-    from model.hand import load_hand_model
-    from training.dataset import GraspShardDataset, read_shard
-
-    hand = hand or load_hand_model()
-    ids = torch.arange(0, hand.num_vertices, max(int(vertex_stride), 1))
-    ds = GraspShardDataset(data, "train", queries_per_grasp=0, object_points=16,
-                           hand_points=16, rotate=False, with_frame=True,
-                           max_grasps=max_grasps)
-    keys = ("global_orient", "hand_pose", "betas", "transl")
-    shards: dict[int, Any] = {}
-    out = []
-    for i in range(len(ds)):
-        s, g = ds.index[i]
-        if s not in shards:
-            shards = {s: read_shard(ds.paths[s], keys)}
-        item = ds[i]
-        params = [torch.tensor(np.asarray(shards[s][k][g], np.float32))[None] for k in keys]
-        verts = hand(*params).vertices[0, ids] * GF_SCALE
-        out.append(to_hand_frame(verts[None], item["hand_rotation"][None],
-                                 item["wrist"][None])[0])
-    parts = torch.as_tensor(hand.vertex_parts, dtype=torch.int64)[ids]
-    return torch.stack(out).float(), parts
-
-
-def fit_grasp_bank(net: Any, data: Path, rotated_passes: int = 2, neighbours: int = 5,
-                   seed: int = 0, max_grasps: int | None = None, progress: bool = False,
-                   vertex_stride: int = 8) -> dict[str, float]:
+def fit_grasp_bank(net: Any, data: Path, neighbours: int = 16, max_grasps: int | None = None,
+                   vertex_stride: int = 8, hand: Any = None, batch_size: int = 16,
+                   progress: bool = False) -> dict[str, float]:
     """Install a grasp bank in a hand-frame field (in place).
 
     The ex-post Gaussian is unimodal and draws ``z_hand`` independently of the frame, so
     its draws mix finger poses and wrist placements that never occur together (measured:
     the hands they decode touch with ~2 fingers, posterior means with ~3). The bank keeps
-    the training grasps themselves: each grasp's posterior mean, wrist frame and object
-    code, once in its object frame and ``rotated_passes`` times randomly rotated (so a
-    cloud in any orientation finds neighbours); :meth:`GraspingFieldVAE.sample_latent`
-    then draws among the ``neighbours`` bank grasps nearest by object code and decodes
-    them with the caller's code. Each training grasp's hand also goes in, as every
-    ``vertex_stride``-th vertex in its wrist frame with part labels, so the Generator can
-    place it in a drawn frame and screen the draw against the caller's object (contact
-    per finger, penetration) before decoding
-    (:meth:`model.pipeline.generator.Generator.draw_latent`).
+    the training grasps themselves, each as its posterior mean, its wrist frame about the
+    centroid of its object's cloud, its object's shape descriptor and principal axes
+    (:mod:`model.geometry.shape`) and its hand (every ``vertex_stride``-th vertex of the
+    hand model, in the wrist frame, part-labelled). The Generator
+    (:meth:`model.pipeline.generator.Generator.draw_latent`) finds the ``neighbours``
+    grasps of the objects most like the caller's by descriptor, rotates each into the
+    caller's cloud by the principal axes, screens it with its own hand against the cloud
+    and decodes a survivor with the caller's object code. Descriptors rather than the
+    network's object codes: they do not depend on the encoder (whose codes collapsed to
+    one constant in the v1.3 training run, docs/MODEL_CARD.md) and carry the orientation.
 
     Returns
     -------
     dict
-        Bank size, neighbours, and the passes used.
+        Bank size, neighbours, vertex stride.
     """
+    from torch.utils.data import DataLoader
+    from tqdm import tqdm
+
+    from model.config import GF_SCALE
+    from model.geometry.shape import shape_descriptor
+    from model.hand import load_hand_model
+    from training.dataset import GraspShardDataset, read_shard
+
     if not getattr(net, "has_frame", False):
         raise ValueError("a grasp bank is for hand-frame grasping fields "
                          "(model.decoder.hand_frame: true)")
     if neighbours < 1:
         raise ValueError(f"neighbours must be >= 1, got {neighbours}")
     net.eval()
-    parts = [training_posteriors(net, data, 1, seed, max_grasps, rotate=False,
-                                 progress=progress)]
-    if rotated_passes > 0:
-        parts.append(training_posteriors(net, data, rotated_passes, seed + 1, max_grasps,
-                                         rotate=True, progress=progress))
-    bank = {k: torch.cat([p[k] for p in parts]) for k in ("code", "z", "frame")}
-    hands, hand_parts = bank_hands(data, max_grasps, vertex_stride=vertex_stride)
-    grasps = len(hands)
-    source = torch.arange(len(bank["z"])) % grasps  # every pass lists the grasps in order
-    net.set_bank(bank["code"], bank["z"], bank["frame"], neighbours,
-                 hands=hands, hand_parts=hand_parts, hand_source=source)
-    return {"bank_size": float(len(bank["z"])), "neighbours": float(neighbours),
-            "rotated_passes": float(rotated_passes)}
+    hand = hand or load_hand_model()
+    ids = torch.arange(0, hand.num_vertices, max(int(vertex_stride), 1))
+    ds = GraspShardDataset(data, "train", queries_per_grasp=0, object_points=1024,
+                           hand_points=1024, rotate=False, with_frame=True,
+                           max_grasps=max_grasps)
+    keys = ("global_orient", "hand_pose", "betas", "transl")
+    out: dict[str, list[torch.Tensor]] = {k: [] for k in ("z", "frame", "shape", "axes",
+                                                          "hand")}
+    shards: dict[int, Any] = {}
+    bar = tqdm(total=len(ds), desc="grasp bank", unit="grasp", disable=not progress)
+    start = 0
+    for batch in DataLoader(ds, batch_size=batch_size, shuffle=False):
+        rot, wrist = batch["hand_rotation"], batch["wrist"]
+        mu, _ = net.encode(batch["object_points"], batch["hand_points"], (rot, wrist))
+        for b in range(len(mu)):
+            cloud_m = batch["object_points"][b].double().numpy() / GF_SCALE
+            desc, axes = shape_descriptor(cloud_m)
+            centre_gf = torch.as_tensor(cloud_m.mean(0) * GF_SCALE, dtype=torch.float32)
+            s, g = ds.index[start + b]
+            if s not in shards:
+                shards = {s: read_shard(ds.paths[s], keys)}
+            params = [torch.tensor(np.asarray(shards[s][k][g], np.float32))[None] for k in keys]
+            verts = hand(*params).vertices[0, ids] * GF_SCALE
+            out["hand"].append(to_hand_frame(verts[None], rot[b][None], wrist[b][None])[0])
+            out["frame"].append(frame_vector(rot[b][None], (wrist[b] - centre_gf)[None])[0])
+            out["shape"].append(torch.as_tensor(desc, dtype=torch.float32))
+            out["axes"].append(torch.as_tensor(axes, dtype=torch.float32))
+        out["z"].append(mu.float())
+        start += len(mu)
+        bar.update(len(mu))
+    bar.close()
+    parts = torch.as_tensor(hand.vertex_parts, dtype=torch.int64)[ids]
+    net.set_bank(torch.cat(out["z"]), torch.stack(out["frame"]), torch.stack(out["shape"]),
+                 torch.stack(out["axes"]), torch.stack(out["hand"]).float(), parts, neighbours)
+    return {"bank_size": float(start), "neighbours": float(neighbours),
+            "vertex_stride": float(vertex_stride)}
 
 
 def fit_expost_prior(net: Any, data: Path, passes: int = 2, seed: int = 0,

@@ -20,9 +20,8 @@ from model.nets.frame_prior import FramePrior
 from model.nets.pointnet import HandEncoder, ResnetPointnet
 
 Frame = tuple[torch.Tensor, torch.Tensor]
-BANK_KEYS = ("bank_code", "bank_z", "bank_frame", "bank_k", "bank_hand", "bank_hand_parts",
-             "bank_hand_source")
-SAMPLERS = ("auto", "bank", "gaussian")
+BANK_KEYS = ("bank_z", "bank_frame", "bank_shape", "bank_axes", "bank_hand", "bank_hand_parts",
+             "bank_k")
 
 
 class GraspingFieldVAE(nn.Module):
@@ -80,16 +79,17 @@ class GraspingFieldVAE(nn.Module):
             # posteriors replaces it (training/expost.py): z = prior_mean + L @ eps.
             self.register_buffer("prior_mean", torch.zeros(hand_latent_dim))
             self.register_buffer("prior_scale_tril", torch.eye(hand_latent_dim))
-            # Optional grasp bank (training/expost.py, ``fit_grasp_bank``): posterior means
-            # of training grasps with their object codes and wrist frames. Empty (K = 0)
-            # until fitted; ``bank_k`` > 0 makes :meth:`sample_latent` draw from it.
-            self.register_buffer("bank_code", torch.zeros(0, object_dim))
+            # Optional grasp bank (training/expost.py, ``fit_grasp_bank``; drawn from by
+            # model.pipeline.generator.Generator): training grasps' posterior means, wrist
+            # frames (about their object cloud's centroid), their objects' shape
+            # descriptors and principal axes, and their hands. Empty until fitted.
             self.register_buffer("bank_z", torch.zeros(0, hand_latent_dim))
             self.register_buffer("bank_frame", torch.zeros(0, FRAME_DIM))
-            self.register_buffer("bank_k", torch.zeros((), dtype=torch.int64))
+            self.register_buffer("bank_shape", torch.zeros(0, 0))
+            self.register_buffer("bank_axes", torch.zeros(0, 3, 3))
             self.register_buffer("bank_hand", torch.zeros(0, 0, 3))
             self.register_buffer("bank_hand_parts", torch.zeros(0, dtype=torch.int64))
-            self.register_buffer("bank_hand_source", torch.zeros(0, dtype=torch.int64))
+            self.register_buffer("bank_k", torch.zeros((), dtype=torch.int64))
         fp = dict(frame_prior or {})
         self.frame_prior = FramePrior(object_dim, int(fp.get("latent_dim", 16)),
                                       int(fp.get("hidden", 256))) if self.has_frame else None
@@ -122,67 +122,48 @@ class GraspingFieldVAE(nn.Module):
 
     @property
     def has_bank(self) -> bool:
-        """Whether :meth:`sample_latent` draws from a fitted grasp bank by default."""
+        """Whether a grasp bank is stored (the Generator then draws from it by default)."""
         return bool(self.has_frame and int(self.bank_k) > 0 and len(self.bank_z) > 0)
 
-    def set_bank(self, codes: torch.Tensor, z: torch.Tensor, frames: torch.Tensor,
-                 neighbours: int, hands: torch.Tensor | None = None,
-                 hand_parts: torch.Tensor | None = None,
-                 hand_source: torch.Tensor | None = None) -> None:
-        """Install a grasp bank (see :meth:`sample_latent`).
+    def set_bank(self, z: torch.Tensor, frames: torch.Tensor, shapes: torch.Tensor,
+                 axes: torch.Tensor, hands: torch.Tensor, hand_parts: torch.Tensor,
+                 neighbours: int) -> None:
+        """Install a grasp bank (see ``training.expost.fit_grasp_bank``).
 
         Parameters
         ----------
-        codes : (K, object_dim) object codes of the bank's grasps
-        z : (K, hand_latent_dim) their posterior means
-        frames : (K, 9) their wrist frames, ``frame_vector(R, wrist)`` (GF units)
+        z : (K, hand_latent_dim) posterior means of the bank's grasps
+        frames : (K, 9) their wrist frames ``frame_vector(R, wrist)``, GF units, with the
+            wrist relative to the centroid of their object's cloud
+        shapes : (K, D) their objects' shape descriptors
+            (:func:`model.geometry.shape.shape_descriptor`, metres)
+        axes : (K, 3, 3) their objects' principal axes (columns), object frame
+        hands : (K, P, 3) hand vertex subsets in their wrist frames, GF units
+        hand_parts : (P,) int64 part labels of those vertices (0 palm, 1 thumb ... 5 little)
         neighbours : int
-            A draw picks uniformly among this many bank grasps nearest to the object
-            code (0 disables the bank).
-        hands : (G, P, 3), optional
-            Hand vertex subsets in their wrist frames (GF units), one per distinct grasp.
-        hand_parts : (P,) int64, optional
-            Their part labels (0 palm, 1 thumb ... 5 little).
-        hand_source : (K,) int64, optional
-            Row of ``hands`` of each bank grasp (rotated copies share their hand).
+            Bank grasps of the most similar objects that a draw screens (>= 1).
         """
         if not self.has_frame:
             raise ValueError("a grasp bank is for hand-frame grasping fields")
         k = len(z)
-        if codes.shape != (k, self.object_dim) or z.shape != (k, self.hand_latent_dim) \
-                or frames.shape != (k, FRAME_DIM):
-            raise ValueError(f"bank shapes {tuple(codes.shape)}, {tuple(z.shape)}, "
-                             f"{tuple(frames.shape)} do not fit this network")
-        if neighbours < 0:
-            raise ValueError(f"neighbours must be >= 0, got {neighbours}")
-        if hands is None:
-            hands, hand_parts, hand_source = torch.zeros(0, 0, 3), None, None
-        hand_parts = torch.zeros(hands.shape[1], dtype=torch.int64) if hand_parts is None \
-            else hand_parts
-        hand_source = torch.zeros(k if len(hands) else 0, dtype=torch.int64) \
-            if hand_source is None else hand_source
-        if len(hands) and (hands.shape[2:] != (3,) or hand_parts.shape != (hands.shape[1],)
-                           or hand_source.shape != (k,) or int(hand_source.max()) >= len(hands)
-                           or int(hand_source.min()) < 0):
-            raise ValueError(f"bank hands {tuple(hands.shape)}, parts "
-                             f"{tuple(hand_parts.shape)}, source {tuple(hand_source.shape)} "
-                             f"do not fit {k} grasps")
-        # Codes and latents in float16 (half the checkpoint bytes; the nearest-code search
-        # and the decoder read them as float32), frames in float32.
-        self.bank_code = codes.detach().cpu().half().clone()
+        if (z.shape != (k, self.hand_latent_dim) or frames.shape != (k, FRAME_DIM)
+                or shapes.ndim != 2 or len(shapes) != k or axes.shape != (k, 3, 3)
+                or hands.ndim != 3 or len(hands) != k or hands.shape[2] != 3
+                or hand_parts.shape != (hands.shape[1],)):
+            raise ValueError(f"bank shapes z {tuple(z.shape)}, frames {tuple(frames.shape)}, "
+                             f"shapes {tuple(shapes.shape)}, axes {tuple(axes.shape)}, hands "
+                             f"{tuple(hands.shape)}, parts {tuple(hand_parts.shape)} do not "
+                             "fit this network")
+        if neighbours < 1:
+            raise ValueError(f"neighbours must be >= 1, got {neighbours}")
+        # Latents and hands in float16 (half the checkpoint bytes; read back as float32).
         self.bank_z = z.detach().cpu().half().clone()
         self.bank_frame = frames.detach().float().cpu().clone()
-        self.bank_k = torch.tensor(int(neighbours), dtype=torch.int64)
+        self.bank_shape = shapes.detach().float().cpu().clone()
+        self.bank_axes = axes.detach().float().cpu().clone()
         self.bank_hand = hands.detach().cpu().half().clone()
         self.bank_hand_parts = hand_parts.detach().cpu().long().clone()
-        self.bank_hand_source = hand_source.detach().cpu().long().clone()
-
-    def bank_hand_points(self, index: torch.Tensor) -> torch.Tensor | None:
-        """Hand vertex subsets of bank grasps ``index`` (N,) in their wrist frames, (N, P, 3)
-        GF units (labels: ``bank_hand_parts``); None when the bank stores no hands."""
-        if not len(self.bank_hand):
-            return None
-        return self.bank_hand.float()[self.bank_hand_source[index.reshape(-1).cpu()]]
+        self.bank_k = torch.tensor(int(neighbours), dtype=torch.int64)
 
     def encode_object(self, object_points: torch.Tensor) -> torch.Tensor:
         """Object code.
@@ -240,8 +221,7 @@ class GraspingFieldVAE(nn.Module):
             parts.append(frame_vector(frame[0], frame[1]).to(z))
         return torch.cat(parts + [code], dim=1)
 
-    def sample_latent(self, object_code: torch.Tensor, num: int, seed: int,
-                      sampler: str = "auto") -> torch.Tensor:
+    def sample_latent(self, object_code: torch.Tensor, num: int, seed: int) -> torch.Tensor:
         """Decoder latents with the hand part drawn from the prior N(0, I).
 
         Parameters
@@ -252,12 +232,6 @@ class GraspingFieldVAE(nn.Module):
         seed : int
             Seeds a private ``torch.Generator`` (CPU), so the same seed gives the same
             latents whatever the global RNG state.
-        sampler : {"auto", "bank", "gaussian"}
-            Hand-frame fields with a grasp bank (``auto`` or ``bank``): each latent takes
-            ``z_hand`` and the wrist frame of a bank grasp drawn uniformly among the
-            ``bank_k`` whose object codes are nearest (Euclidean) to ``object_code``; the
-            object code stays the caller's. ``gaussian`` (and ``auto`` without a bank):
-            the Gaussian priors below.
 
         Returns
         -------
@@ -268,14 +242,8 @@ class GraspingFieldVAE(nn.Module):
             from the sampling prior ``N(prior_mean, L L^T)``: ``N(0, I)`` unless fitted ex
             post, see ``training/expost.py``).
         """
-        if sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
-        if sampler == "bank" and not self.has_bank:
-            raise ValueError("this checkpoint has no grasp bank (graspfield fit-prior --bank)")
         gen = torch.Generator(device="cpu").manual_seed(int(seed))
         b = object_code.shape[0]
-        if sampler != "gaussian" and self.has_bank:
-            return self._bank_latent(object_code, num, gen)
         z = torch.randn(b * num, self.hand_latent_dim, generator=gen, dtype=torch.float32)
         if self.has_frame:
             z = z @ self.prior_scale_tril.T.float().cpu() + self.prior_mean.float().cpu()
@@ -285,32 +253,6 @@ class GraspingFieldVAE(nn.Module):
             return torch.cat([z, codes], dim=1)
         frame = self.frame_prior.sample(codes, gen).to(z)
         return torch.cat([z, frame, codes], dim=1)
-
-    def bank_neighbours(self, object_code: torch.Tensor, k: int | None = None) -> torch.Tensor:
-        """Indices of the ``k`` (default ``bank_k``) bank grasps whose object codes are
-        nearest to each row of ``object_code`` (B, object_dim), nearest first: (B, k)."""
-        if not self.has_bank:
-            raise ValueError("this checkpoint has no grasp bank (graspfield fit-prior --bank)")
-        k = min(int(self.bank_k) if k is None else int(k), len(self.bank_code))
-        codes = object_code.detach().float().cpu()
-        return torch.cdist(codes, self.bank_code.float().cpu()).topk(k, largest=False).indices
-
-    def bank_latent(self, object_code: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-        """Decoder latents of bank grasps ``index`` (N,) with ``object_code`` (1 or N,
-        object_dim): ``[bank z, bank frame, object_code]``, (N, latent_dim)."""
-        idx = index.reshape(-1).cpu()
-        codes = object_code.detach().float().cpu().expand(len(idx), -1)
-        out = torch.cat([self.bank_z.float().cpu()[idx], self.bank_frame.float().cpu()[idx],
-                         codes], dim=1)
-        return out.to(device=object_code.device, dtype=object_code.dtype)
-
-    def _bank_latent(self, object_code: torch.Tensor, num: int, gen: torch.Generator
-                     ) -> torch.Tensor:
-        near = self.bank_neighbours(object_code)
-        pick = torch.randint(near.shape[1], (near.shape[0], num), generator=gen)
-        idx = torch.gather(near, 1, pick)
-        return torch.cat([self.bank_latent(object_code[[i]], idx[i])
-                          for i in range(len(idx))])
 
     def decode(self, query_points: torch.Tensor, latent: torch.Tensor) -> dict[str, torch.Tensor]:
         """Evaluate the field.

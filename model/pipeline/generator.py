@@ -69,10 +69,11 @@ class GeneratorConfig:
         "bank" or "gaussian"; see ``GraspingFieldVAE.sample_latent``
     bank_neighbours, bank_min_fingers, bank_contact_m, bank_max_depth_m : bank sampling:
         the draw screens the ``bank_neighbours`` (None: the checkpoint's ``bank_k``) bank
-        grasps nearest by object code, each grasp's own hand placed in its frame against
-        the object's cloud SDF, and picks by seed among those with at least
-        ``bank_min_fingers`` fingers within ``bank_contact_m`` of the surface that sink at
-        most ``bank_max_depth_m`` (see draw_latent)
+        grasps of the objects most like the cloud (shape descriptor), carried over by the
+        principal axes, each grasp's own hand placed in its frame against the object's
+        cloud SDF, and picks by seed among those with at least ``bank_min_fingers``
+        fingers within ``bank_contact_m`` of the surface that sink at most
+        ``bank_max_depth_m`` (see ``_bank_draw``)
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
@@ -263,16 +264,16 @@ class Generator:
         """
         decoder = getattr(self.net, "decoder", None)
         tries = max(1, int(self.config.frame_tries))
-        if self.config.sampler != "gaussian" and getattr(self.net, "has_bank", False):
-            return self._bank_draw(object_code, seed, object_sdf)
+        if self.sampler == "bank":
+            return self._bank_draw(object_code, centred_points, seed, object_sdf)
         if getattr(decoder, "frame_head", None) is None or tries == 1:
-            return self._sample(object_code, seed)
+            return self.net.sample_latent(object_code, 1, seed)
         from scipy.spatial import cKDTree
 
         tree = cKDTree(centred_points)
         best, best_key = None, (np.inf, np.inf)
         for t in range(tries):
-            latent = self._sample(object_code, seed + 1_000_003 * t)
+            latent = self.net.sample_latent(object_code, 1, seed + 1_000_003 * t)
             rot, wrist = latent_hand_frame(self.net, latent)  # type: ignore[misc]
             palm = (rot @ self._palm_local_gf() + wrist).double().numpy() / GF_SCALE
             d = float(tree.query(palm)[0])
@@ -291,31 +292,52 @@ class Generator:
         assert best is not None
         return best
 
-    def _bank_draw(self, object_code: torch.Tensor, seed: int,
-                   object_sdf: CloudSDF | None) -> torch.Tensor:
-        """A bank grasp's latent, (1, latent_dim), screened against the object.
+    def _bank_draw(self, object_code: torch.Tensor, centred_points: NDArray[np.float64],
+                   seed: int, object_sdf: CloudSDF | None) -> torch.Tensor:
+        """A bank grasp's latent, (1, latent_dim), carried over and screened.
 
-        The ``bank_neighbours`` bank grasps nearest by object code are each placed in
-        their own wrist frame (their stored hand vertices, part-labelled) and measured with
-        the object's cloud SDF: fingers (thumb..little) with a vertex within
-        ``bank_contact_m`` of the surface, and the deepest vertex. ``seed`` picks uniformly
-        among those with >= ``bank_min_fingers`` fingers sinking <= ``bank_max_depth_m``;
-        if none qualifies, among the best quarter by (fingers, depth). Without an SDF or
-        stored hands: uniformly among the neighbours.
+        The ``bank_neighbours`` (None: the checkpoint's ``bank_k``) bank grasps whose
+        objects' shape descriptors are nearest to the cloud's
+        (:func:`model.geometry.shape.shape_descriptor`) are each rotated into the cloud
+        by the principal axes, ``A = E_cloud F E_bank^T`` for the four proper axis flips
+        ``F``: wrist frame ``(A R, A w)``. Each candidate's own hand (stored vertices,
+        part-labelled) is placed in its frame and measured with the object's cloud SDF:
+        fingers (thumb..little) with a vertex within ``bank_contact_m`` of the surface,
+        and the deepest vertex. ``seed`` picks uniformly among those with >=
+        ``bank_min_fingers`` fingers sinking <= ``bank_max_depth_m``; if none qualifies,
+        among the best quarter by (fingers, depth); without an SDF, among all. The latent
+        is ``[bank z, carried frame, object_code]``.
         """
+        from model.geometry.shape import AXIS_FLIPS, shape_descriptor
+        from model.nets.decoder import frame_vector
+
         cfg = self.config
-        net = self.net
-        near = net.bank_neighbours(object_code, cfg.bank_neighbours)[0]  # type: ignore[operator]
-        latents = net.bank_latent(object_code, near)  # type: ignore[operator]
-        hands = net.bank_hand_points(near)  # type: ignore[operator]
-        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 17])
-        if hands is None or object_sdf is None or not hands.shape[1]:
-            return latents[[int(rng.integers(len(near)))]]
+        net: Any = self.net
+        desc, axes = shape_descriptor(centred_points)
+        k = min(int(cfg.bank_neighbours or int(net.bank_k)), len(net.bank_z))
+        dist = torch.linalg.vector_norm(net.bank_shape.double() - torch.as_tensor(desc), dim=1)
+        near = dist.topk(k, largest=False).indices  # (k,)
         with torch.no_grad():
-            rot, wrist = net.decoder.hand_frame(latents.float())  # type: ignore[union-attr]
-            world = (hands @ rot.transpose(1, 2) + wrist[:, None, :]) / GF_SCALE
-            sdf = object_sdf(world.float()).double().numpy()  # (k, P) metres
-        parts = net.bank_hand_parts.numpy()  # type: ignore[union-attr]
+            bank_rot, bank_wrist = (x.double() for x in net.decoder.hand_frame(
+                torch.cat([torch.zeros(k, net.hand_latent_dim), net.bank_frame[near],
+                           torch.zeros(k, net.object_dim)], dim=1)))
+        align = (torch.as_tensor(axes)[None, None] @ torch.as_tensor(AXIS_FLIPS)[None]
+                 @ net.bank_axes[near].double().transpose(1, 2)[:, None])  # (k, 4, 3, 3)
+        rot = (align @ bank_rot[:, None]).reshape(-1, 3, 3)
+        wrist = (align @ bank_wrist[:, None, :, None]).reshape(-1, 3)
+        source = near.repeat_interleave(len(AXIS_FLIPS))
+        frames = frame_vector(rot.float(), wrist.float())
+        latents = torch.cat([net.bank_z[source].float(), frames,
+                             object_code.detach().float().cpu().expand(len(source), -1)], dim=1)
+        latents = latents.to(device=object_code.device, dtype=object_code.dtype)
+        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 17])
+        if object_sdf is None or not net.bank_hand.shape[1]:
+            return latents[[int(rng.integers(len(latents)))]]
+        with torch.no_grad():
+            hands = net.bank_hand[source].float()
+            world = (hands @ rot.float().transpose(1, 2) + wrist.float()[:, None, :]) / GF_SCALE
+            sdf = object_sdf(world).double().numpy()  # (k * 4, P) metres
+        parts = net.bank_hand_parts.numpy()
         touching = sdf <= cfg.bank_contact_m
         fingers = np.stack([touching[:, parts == f].any(1) for f in range(1, 6)], 1).sum(1)
         depth = np.maximum(0.0, -sdf.min(1))
@@ -324,14 +346,6 @@ class Generator:
             order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
             ok = order[: max(1, len(order) // 4)]
         return latents[[int(ok[rng.integers(len(ok))])]]
-
-    def _sample(self, object_code: torch.Tensor, seed: int,
-                sampler: str | None = None) -> torch.Tensor:
-        """One prior draw, (1, latent_dim), with ``config.sampler`` (or ``sampler``)."""
-        which = sampler or self.config.sampler
-        if which == "auto":  # networks without samplers of their own take this path
-            return self.net.sample_latent(object_code, 1, seed)
-        return self.net.sample_latent(object_code, 1, seed, sampler=which)
 
     def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
                      mode: str | None = None) -> _Decoded:
@@ -403,8 +417,7 @@ class Generator:
             code = self.net.encode_object(enc)
             # The object's own latent: the first prior draw of ``seed`` with the hand code
             # zeroed, so the object SDF does not depend on which grasps were drawn.
-            object_latent = self._sample(code, seed, "gaussian" if getattr(
-                self.net, "has_bank", False) else None)[0].clone()
+            object_latent = self.net.sample_latent(code, 1, seed)[0].clone()
             object_latent[: int(self.net.hand_latent_dim)] = 0.0
         obj_sdf = None
         sdf_cloud = centred

@@ -1,16 +1,23 @@
-"""The grasp bank: fitted from training posteriors, sampled by nearest object code,
-stored in and restored from the checkpoint, and used by the Generator's sampler option."""
+"""The grasp bank: fitted from the training grasps, stored in and restored from the
+checkpoint, matched by shape descriptor, carried over by principal axes and screened
+against the object by the Generator."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from model.checkpoint import load_checkpoint, save_checkpoint
+from model.geometry.frames import GF_SCALE
+from model.geometry.shape import principal_axes, shape_descriptor
 from model.nets.decoder import frame_vector
 from model.nets.gf_vae import GraspingFieldVAE
+from model.pipeline.generator import Generator, GeneratorConfig
+from model.pipeline.refine import CloudSDF
 
 SMALL = {
     "object_dim": 16, "hand_latent_dim": 8,
@@ -26,39 +33,42 @@ def _net() -> GraspingFieldVAE:
     return GraspingFieldVAE.from_config(SMALL).eval()
 
 
-def test_bank_draws_come_from_the_nearest_codes() -> None:
-    net = _net()
-    assert not net.has_bank
-    codes = torch.eye(16)[:4] * 10.0  # four well-separated object codes
-    z = torch.arange(4, dtype=torch.float32)[:, None].repeat(1, 8)  # z row i == i
-    frames = frame_vector(torch.eye(3).expand(4, 3, 3), torch.arange(12.0).reshape(4, 3))
-    net.set_bank(codes, z, frames, neighbours=1)
-    assert net.has_bank
-    query = codes[[2]] + 0.1
-    lat = net.sample_latent(query, 5, seed=3)
-    assert lat.shape == (5, 8 + 9 + 16)
-    assert torch.all(lat[:, :8] == 2.0)  # the nearest bank grasp's z
-    assert torch.allclose(lat[:, 8:17], frames[[2]].expand(5, 9))  # and its frame
-    assert torch.equal(lat[:, 17:], query.expand(5, 16))  # the caller's object code
-    # two neighbours: draws mix the two nearest, deterministically per seed
-    net.set_bank(codes, z, frames, neighbours=2)
-    query = (codes[[0]] + codes[[1]] * 0.9) / 2
-    many = net.sample_latent(query, 64, seed=0)[:, 0]
-    assert set(many.tolist()) == {0.0, 1.0}
-    assert torch.equal(many, net.sample_latent(query, 64, seed=0)[:, 0])
-    # the Gaussian prior is still there on request
-    gauss = net.sample_latent(query, 4, seed=0, sampler="gaussian")[:, :8]
-    assert not torch.isin(gauss, torch.tensor([0.0, 1.0])).all()
-    with pytest.raises(ValueError, match="sampler"):
-        net.sample_latent(query, 1, seed=0, sampler="nearest")
+def _box_cloud(extents: tuple[float, float, float], n: int = 1500, seed: int = 0
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Surface points and outward normals of an axis-aligned box (metres)."""
+    rng = np.random.default_rng(seed)
+    half = np.asarray(extents) / 2
+    pts = rng.uniform(-half, half, size=(n, 3))
+    axis = rng.integers(3, size=n)
+    sign = rng.choice([-1.0, 1.0], size=n)
+    pts[np.arange(n), axis] = sign * half[axis]
+    normals = np.zeros((n, 3))
+    normals[np.arange(n), axis] = sign
+    return pts, normals
 
 
-def test_bank_is_refused_when_missing_or_misshapen() -> None:
-    net = _net()
-    with pytest.raises(ValueError, match="no grasp bank"):
-        net.sample_latent(torch.zeros(1, 16), 1, seed=0, sampler="bank")
-    with pytest.raises(ValueError, match="do not fit"):
-        net.set_bank(torch.zeros(3, 15), torch.zeros(3, 8), torch.zeros(3, 9), 2)
+def test_shape_descriptor_is_rotation_invariant_and_axes_align() -> None:
+    pts, _ = _box_cloud((0.2, 0.08, 0.04))
+    rot = Rotation.from_euler("xyz", [0.4, -1.1, 2.0]).as_matrix()
+    d0, a0 = shape_descriptor(pts)
+    d1, a1 = shape_descriptor(pts @ rot.T + 0.3)
+    assert np.allclose(d0, d1, atol=1e-9)
+    assert np.allclose(d0[:3], [0.2, 0.08, 0.04] / np.sqrt([12, 12, 12]), rtol=0.35)
+    # the axes carry one cloud onto the other up to a proper flip
+    align = a1 @ a0.T
+    assert any(np.allclose(a1 @ f @ a0.T, rot, atol=1e-6) for f in
+               np.array([np.diag(d) for d in ((1, 1, 1), (-1, -1, 1), (-1, 1, -1),
+                                               (1, -1, -1))]))
+    assert np.isclose(np.linalg.det(align), 1.0)
+    with pytest.raises(ValueError):
+        principal_axes(np.zeros((3, 3)))
+
+
+def _bank(net: GraspingFieldVAE, shapes: torch.Tensor, axes: torch.Tensor,
+          frames: torch.Tensor, hands: torch.Tensor, parts: torch.Tensor,
+          neighbours: int) -> None:
+    z = torch.arange(len(frames), dtype=torch.float32)[:, None].repeat(1, 8)  # row i: z = i
+    net.set_bank(z, frames, shapes, axes, hands, parts, neighbours)
 
 
 def test_bank_round_trips_through_the_checkpoint(tmp_path: Path) -> None:
@@ -67,110 +77,94 @@ def test_bank_round_trips_through_the_checkpoint(tmp_path: Path) -> None:
     plain = save_checkpoint(tmp_path / "plain.safetensors", net, {"config": cfg})
     assert not load_checkpoint(plain).model.has_bank  # no bank stored: an empty one
     g = torch.Generator().manual_seed(0)
-    net.set_bank(torch.randn(7, 16, generator=g), torch.randn(7, 8, generator=g),
-                 torch.randn(7, 9, generator=g), neighbours=3)
-    path = save_checkpoint(tmp_path / "bank.safetensors", net, {"config": cfg})
-    loaded = load_checkpoint(path).model
-    assert loaded.has_bank and int(loaded.bank_k) == 3 and loaded.bank_z.shape == (7, 8)
-    code = torch.randn(2, 16, generator=g)
-    assert torch.equal(loaded.sample_latent(code, 4, seed=5), net.sample_latent(code, 4, seed=5))
+    _bank(net, torch.randn(7, 9, generator=g), torch.eye(3).expand(7, 3, 3),
+          torch.randn(7, 9, generator=g), torch.randn(7, 30, 3, generator=g),
+          torch.arange(30) % 6, neighbours=3)
+    loaded = load_checkpoint(save_checkpoint(tmp_path / "bank.safetensors", net,
+                                             {"config": cfg})).model
+    assert loaded.has_bank and int(loaded.bank_k) == 3 and loaded.bank_hand.shape == (7, 30, 3)
+    for name in ("bank_z", "bank_frame", "bank_shape", "bank_axes", "bank_hand",
+                 "bank_hand_parts"):
+        assert torch.equal(getattr(loaded, name), getattr(net, name)), name
+    with pytest.raises(ValueError, match="do not fit"):
+        net.set_bank(torch.zeros(3, 8), torch.zeros(3, 9), torch.zeros(3, 9),
+                     torch.zeros(2, 3, 3), torch.zeros(3, 5, 3), torch.zeros(5).long(), 2)
+
+
+def test_bank_draw_carries_the_grasp_into_a_rotated_object_and_screens_it() -> None:
+    """Bank grasp 0: a hand touching a box with five fingers; grasp 1: the same hand 10 cm
+    away. The caller's box is the bank box rotated: grasp 0 is drawn, rotated with it."""
+    net = _net()
+    extents = (0.16, 0.08, 0.05)
+    pts, normals = _box_cloud(extents)
+    # five 'fingers' (4 vertices each, 2 mm off the +x face) and a palm off the +y face
+    rng = np.random.default_rng(1)
+    finger = np.column_stack([np.full(20, 0.082), rng.uniform(-0.03, 0.03, 20),
+                              rng.uniform(-0.02, 0.02, 20)])
+    palm = np.column_stack([rng.uniform(-0.05, 0.05, 4), np.full(4, 0.045), np.zeros(4)])
+    hand_obj = np.concatenate([finger, palm])  # object frame = wrist frame (identity, 0)
+    parts = torch.tensor([1] * 4 + [2] * 4 + [3] * 4 + [4] * 4 + [5] * 4 + [0] * 4)
+    hands = torch.tensor(np.stack([hand_obj, hand_obj + [0.1, 0, 0]]) * GF_SCALE,
+                         dtype=torch.float32)
+    desc, axes = shape_descriptor(pts)
+    frames = frame_vector(torch.eye(3).expand(2, 3, 3), torch.zeros(2, 3))
+    _bank(net, torch.tensor(np.stack([desc, desc]), dtype=torch.float32),
+          torch.tensor(np.stack([axes, axes]), dtype=torch.float32), frames, hands, parts,
+          neighbours=2)
+    rot = Rotation.from_euler("zyx", [0.7, 0.3, -0.5]).as_matrix()
+    cloud = pts @ rot.T
+    sdf = CloudSDF(cloud, normals @ rot.T)
+    code = net.encode_object(torch.as_tensor(cloud * GF_SCALE, dtype=torch.float32)[None])
+    gen = Generator(net, {}, config=GeneratorConfig())
+    assert gen.sampler == "bank"
+    with torch.no_grad():
+        draws = [gen.draw_latent(code, cloud, seed=s, object_sdf=sdf) for s in range(8)]
+        unscreened = {float(gen.draw_latent(code, cloud, seed=s)[0, 0]) for s in range(16)}
+    assert {float(d[0, 0]) for d in draws} == {0.0}  # always the touching grasp
+    assert unscreened == {0.0, 1.0}  # without the object SDF: any candidate
+    for d in draws:  # its frame, carried over: the hand touches the rotated box
+        r, w = net.decoder.hand_frame(d)
+        placed = (hands[0] @ r[0].T + w[0]) / GF_SCALE
+        assert float(sdf(placed[None].float()).abs().max()) < 0.008  # 2-5 mm off + grid
+        assert torch.equal(d[0, 17:], code[0])  # the caller's object code
+    gauss = Generator(net, {}, config=GeneratorConfig(sampler="gaussian"))
+    assert gauss.sampler == "gaussian"
+    with torch.no_grad():
+        z = gauss.draw_latent(code, cloud, seed=0, object_sdf=sdf)[0, :8]
+    assert not bool((net.bank_z.float() == z).all(1).any())
 
 
 def test_fit_grasp_bank_keeps_every_training_grasp(fake_dataset: Path) -> None:
-    from training.expost import fit_grasp_bank, training_posteriors
-
-    net = _net()
-    stats = fit_grasp_bank(net, fake_dataset, rotated_passes=2, neighbours=3)
-    assert stats["bank_size"] == 12  # 4 train grasps: once unrotated + twice rotated
-    assert net.has_bank and net.bank_code.dtype == torch.float16
-    plain = training_posteriors(net, fake_dataset, 1, rotate=False)
-    # the unrotated rows are the posterior means, codes and frames of the grasps themselves
-    assert torch.allclose(net.bank_z[:4].float(), plain["z"], atol=2e-3 * plain["z"].abs().max())
-    assert torch.allclose(net.bank_frame[:4], plain["frame"])
-    # a training grasp's own object code finds itself among its neighbours
-    lat = net.sample_latent(plain["code"][[1]], 32, seed=0)
-    assert any(torch.allclose(row, net.bank_frame[1]) for row in lat[:, 8:17])
-
-
-def test_generator_sampler_option_picks_bank_or_gaussian() -> None:
-    import numpy as np
-
-    from model.geometry.frames import GF_SCALE
-    from model.pipeline.generator import Generator, GeneratorConfig
-
-    net = _net()
-    g = torch.Generator().manual_seed(1)
-    net.set_bank(torch.randn(6, 16, generator=g), torch.randn(6, 8, generator=g),
-                 frame_vector(torch.eye(3).expand(6, 3, 3), torch.zeros(6, 3)), neighbours=6)
-    cloud = np.random.default_rng(0).normal(size=(300, 3)) * 0.03
-    code = net.encode_object(torch.as_tensor(cloud * GF_SCALE, dtype=torch.float32)[None])
-    bank_z = net.bank_z.float()
-    with torch.no_grad():
-        for sampler, from_bank in (("auto", True), ("bank", True), ("gaussian", False)):
-            gen = Generator(net, {}, config=GeneratorConfig(frame_tries=1, sampler=sampler))
-            z = gen.draw_latent(code, cloud, seed=4)[0, :8]
-            assert bool((bank_z == z).all(1).any()) == from_bank
-
-
-def test_bank_draw_screens_hands_against_the_object() -> None:
-    """Of two bank grasps, the one whose stored hand touches the object with 5 fingers is
-    drawn whatever the seed; the other (hand 10 cm away) only when screening is off."""
-    import numpy as np
-
-    from model.geometry.frames import GF_SCALE
-    from model.pipeline.generator import Generator, GeneratorConfig
-    from model.pipeline.refine import CloudSDF
-
-    net = _net()
-    rng = np.random.default_rng(0)
-    dirs = rng.normal(size=(800, 3))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    cloud = dirs * 0.03  # a 3 cm sphere
-    sdf = CloudSDF(cloud, dirs)
-    # five "fingers" of 4 vertices each, 2 mm outside the sphere, plus 4 palm vertices
-    touch = np.concatenate([np.repeat(dirs[:5], 4, 0), dirs[5:9]]) * 0.032
-    parts = torch.tensor([1] * 4 + [2] * 4 + [3] * 4 + [4] * 4 + [5] * 4 + [0] * 4)
-    hands = torch.tensor(np.stack([touch, touch + [0.1, 0.0, 0.0]]) * GF_SCALE,
-                         dtype=torch.float32)
-    code = net.encode_object(torch.as_tensor(cloud * GF_SCALE, dtype=torch.float32)[None])
-    codes = torch.cat([code + 0.01, code - 0.01]).detach()
-    z = torch.stack([torch.zeros(8), torch.ones(8)])
-    frames = frame_vector(torch.eye(3).expand(2, 3, 3), torch.zeros(2, 3))
-    net.set_bank(codes, z, frames, neighbours=2, hands=hands, hand_parts=parts,
-                 hand_source=torch.tensor([0, 1]))
-    gen = Generator(net, {}, config=GeneratorConfig())
-    with torch.no_grad():
-        picked = {float(gen.draw_latent(code, cloud, seed=s, object_sdf=sdf)[0, 0])
-                  for s in range(12)}
-        unscreened = {float(gen.draw_latent(code, cloud, seed=s)[0, 0]) for s in range(12)}
-    assert picked == {0.0}
-    assert unscreened == {0.0, 1.0}
-
-
-def test_bank_hands_are_the_training_hands_in_their_wrist_frames(fake_dataset: Path) -> None:
-    import numpy as np
-
     from model.hand import load_hand_model
-    from training.dataset import GraspShardDataset
-    from training.expost import bank_hands
+    from training.dataset import GraspShardDataset, read_shard
+    from training.expost import fit_grasp_bank
 
+    net = _net()
     hand = load_hand_model()
-    hands, parts = bank_hands(fake_dataset, vertex_stride=8, hand=hand)
-    ds = GraspShardDataset(fake_dataset, "train", queries_per_grasp=0, object_points=16,
-                           hand_points=2048, rotate=False, with_frame=True)
-    assert hands.shape == (len(ds), len(range(0, hand.num_vertices, 8)), 3)
-    assert torch.equal(parts, torch.as_tensor(hand.vertex_parts)[::8])
+    stats = fit_grasp_bank(net, fake_dataset, neighbours=3, vertex_stride=8, hand=hand)
+    assert stats["bank_size"] == 4  # the 4 fake train grasps
+    assert net.has_bank and net.bank_z.dtype == torch.float16
+    assert net.bank_hand.shape == (4, len(range(0, hand.num_vertices, 8)), 3)
+    assert torch.equal(net.bank_hand_parts, torch.as_tensor(hand.vertex_parts)[::8])
+    ds = GraspShardDataset(fake_dataset, "train", queries_per_grasp=0, object_points=1024,
+                           hand_points=1024, rotate=False, with_frame=True)
     item = ds[0]
-    # placed back with the grasp's own frame, the subset is the posed hand's vertices
-    from model.config import GF_SCALE
-    from training.dataset import read_shard
-
+    with torch.no_grad():
+        mu, _ = net.encode(item["object_points"][None], item["hand_points"][None],
+                           (item["hand_rotation"][None], item["wrist"][None]))
+    assert torch.allclose(net.bank_z[0].float(), mu[0], atol=2e-3 * float(mu.abs().max()))
+    # the stored hand, placed back with the grasp's own frame, is the posed hand
     s, g = ds.index[0]
     arr = read_shard(ds.paths[s], ("global_orient", "hand_pose", "betas", "transl"))
     with torch.no_grad():
         posed = hand(*[torch.tensor(np.asarray(arr[k][g], np.float32))[None]
                        for k in ("global_orient", "hand_pose", "betas", "transl")])
-    world = hands[0] @ item["hand_rotation"].T + item["wrist"]
-    assert torch.allclose(world, posed.vertices[0, ::8] * GF_SCALE, atol=1e-4)
-    # and the local frame is the wrist's: hand-sized around the origin
-    assert float(hands[0].norm(dim=1).max()) < 0.25 * GF_SCALE
+    world = net.bank_hand[0].float() @ item["hand_rotation"].T + item["wrist"]
+    assert torch.allclose(world, posed.vertices[0, ::8] * GF_SCALE, atol=2e-3)
+    # the stored wrist is relative to the object cloud's centroid
+    with torch.no_grad():
+        r, w = net.decoder.hand_frame(torch.cat([net.bank_z[:1].float(), net.bank_frame[:1],
+                                                 torch.zeros(1, 16)], 1))
+    centre = item["object_points"].mean(0)
+    assert torch.allclose(w[0], item["wrist"] - centre, atol=0.02)
+    assert torch.allclose(r[0], item["hand_rotation"], atol=1e-5)

@@ -22,10 +22,8 @@ def fit_prior(
         help="Fit the ex-post Gaussians (--no-gaussian keeps the checkpoint's).")] = True,
     bank: Annotated[bool, typer.Option(
         help="Also store a grasp bank, which sampling then draws from.")] = False,
-    bank_rotations: Annotated[int, typer.Option(
-        min=0, max=16, help="Randomly rotated copies of each bank grasp.")] = 2,
     bank_neighbours: Annotated[int, typer.Option(
-        min=1, max=256, help="Bank grasps nearest by object code that a draw picks from.")] = 16,
+        min=1, max=1024, help="Bank grasps of the most similar objects a draw screens.")] = 16,
 ) -> None:
     """Fit the sampling priors of a hand-frame field (training/expost.py): ex-post
     Gaussians over the training posteriors and, with --bank, a grasp bank."""
@@ -46,9 +44,9 @@ def fit_prior(
             meta["sampling_prior"] = {"kind": "ex-post gaussian", "data": str(data),
                                       "passes": passes, "seed": seed, **stats}
         if bank:
-            bstats = fit_grasp_bank(loaded.model, data, rotated_passes=bank_rotations,
-                                    neighbours=bank_neighbours, seed=seed, progress=True)
-            meta["grasp_bank"] = {"data": str(data), "seed": seed, **bstats}
+            bstats = fit_grasp_bank(loaded.model, data, neighbours=bank_neighbours,
+                                    progress=True)
+            meta["grasp_bank"] = {"data": str(data), **bstats}
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     save_checkpoint(out, loaded.model, meta)
