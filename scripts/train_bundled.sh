@@ -19,10 +19,16 @@ graspfield train --config gf-grasp-cpu-frame4 --data "$DATA" --out "$RUNS/gf-gra
   --set train.init_from="$RUNS/gf-grasp-v3f/final.safetensors"
 graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v7/last.safetensors" --data "$DATA" \
   --out "$RUNS/gf-grasp-v7/final.safetensors" --passes 2 --temperature 0.7 --threads 2
+# 2c. gf-grasp-v1 v1.4 (bundled): the same weights plus a grasp bank (the 1,051 training grasps'
+#     posterior means, wrist frames, hands, and their objects' shape descriptors and principal
+#     axes; 16 neighbours), which sampling then draws from; the Gaussians are kept (~30 s).
+#     The bundled v1.4 was made from the bundled v1.3 file (same weights as step 2b's output).
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v7/final.safetensors" --data "$DATA" \
+  --out "$RUNS/gf-grasp-v7/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 --threads 1
 # 3. the paper's baseline (parameter regression), 9 min
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
   --steps 600 --set losses.kl.weight=1e-4
-cp "$RUNS/gf-grasp-v7/final.safetensors" model/checkpoints/gf-grasp-v1.safetensors
+cp "$RUNS/gf-grasp-v7/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (GF+L: one decoder, interpenetration + contact

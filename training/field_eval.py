@@ -38,6 +38,9 @@ class FieldReport:
     posterior_std: float = float("nan")
     # Per-grasp mean joint error of a skeleton-aware part head (``part_joints``), mm.
     joint_error_mm: float = float("nan")
+    # Spread of the object codes over the evaluated objects (mean per-dimension std): 0
+    # means a collapsed object encoder, whose code is the same for every cloud (v1.3).
+    object_code_std: float = float("nan")
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -98,9 +101,11 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
             break
     ok, draws = 0, 0
     failures = {"no_surface": 0, "size": 0, "fragmented": 0, "far_from_object": 0}
+    codes: list[torch.Tensor] = []
     with torch.no_grad():
         for k, obj in enumerate(seen.values()):
             code = net.encode_object(obj[None])
+            codes.append(code[0])
             latents = net.sample_latent(code, draws_per_object, seed + k)
             bounds = meshing_bounds(obj.numpy())
             for latent in latents:
@@ -140,4 +145,6 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
         posterior_std=(float(torch.stack(hand_means).std(dim=0).mean())
                        if len(hand_means) > 1 else float("nan")),
         joint_error_mm=1000 * float(np.mean(joint_err)) if joint_err else float("nan"),
+        object_code_std=(float(torch.stack(codes).std(dim=0).mean())
+                         if len(codes) > 1 else float("nan")),
     )

@@ -73,7 +73,11 @@ class GeneratorConfig:
         principal axes, each grasp's own hand placed in its frame against the object's
         cloud SDF, and picks by seed among those with at least ``bank_min_fingers``
         fingers within ``bank_contact_m`` of the surface that sink at most
-        ``bank_max_depth_m`` (see ``_bank_draw``)
+        ``bank_max_depth_m`` (see ``_bank_draw``). 4 fingers against 3 (bundled v1.4, 20
+        unseen procedural objects x 3 grasps, ``scripts/ab_refine.py --gen-set``):
+        simulation 4.56 -> 3.55 cm (median 2.47 -> 1.68), fingers in contact 3.58 ->
+        4.08, volume 1.19 -> 1.52 cm³; 5 fingers: 4.29 cm (more draws fall back); 64
+        neighbours instead of 16 (3 fingers): 4.74 cm
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
@@ -107,7 +111,7 @@ class GeneratorConfig:
     frame_tries: int = 8
     sampler: str = "auto"
     bank_neighbours: int | None = None
-    bank_min_fingers: int = 3
+    bank_min_fingers: int = 4
     bank_contact_m: float = 0.006
     bank_max_depth_m: float = 0.005
     palm_reach_m: float = 0.05

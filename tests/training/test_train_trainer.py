@@ -235,4 +235,5 @@ def test_skeleton_part_head_trains_its_joints(fake_dataset: Path, tiny_preset: P
     report = evaluate_field(tmp_path / "run" / "last.safetensors", fake_dataset, split="val",
                             max_grasps=2, draws_per_object=1, max_objects=1, resolution=24)
     assert report.grasps == 2 and report.posterior_std > 0  # two grasps, two posteriors
+    assert report.object_code_std != report.object_code_std  # NaN: one object, no spread
     assert 0 < report.joint_error_mm < 1000 and 0 <= report.part_accuracy_percent <= 100
