@@ -309,8 +309,12 @@ class Generator:
         fingers (thumb..little) with a vertex within ``bank_contact_m`` of the surface,
         and the deepest vertex. ``seed`` picks uniformly among those with >=
         ``bank_min_fingers`` fingers sinking <= ``bank_max_depth_m``; if none qualifies,
-        among the best quarter by (fingers, depth); without an SDF, among all. The latent
-        is ``[bank z, carried frame, object_code]``.
+        among the best quarter by (fingers, depth); without an SDF, among all. The pick
+        depends on the seed alone (a grasp stays reproducible alone) and any ``m``
+        consecutive seeds pick ``m`` different candidates of ``m`` (see
+        :func:`_spread_pick`), so a request's grasps repeat only when fewer candidates
+        qualify than grasps were asked for. The latent is ``[bank z, carried frame,
+        object_code]``.
         """
         from model.geometry.shape import AXIS_FLIPS, shape_descriptor
         from model.nets.decoder import frame_vector
@@ -334,9 +338,8 @@ class Generator:
         latents = torch.cat([net.bank_z[source].float(), frames,
                              object_code.detach().float().cpu().expand(len(source), -1)], dim=1)
         latents = latents.to(device=object_code.device, dtype=object_code.dtype)
-        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 17])
         if object_sdf is None or not net.bank_hand.shape[1]:
-            return latents[[int(rng.integers(len(latents)))]]
+            return latents[[_spread_pick(len(latents), seed)]]
         with torch.no_grad():
             hands = net.bank_hand[source].float()
             world = (hands @ rot.float().transpose(1, 2) + wrist.float()[:, None, :]) / GF_SCALE
@@ -349,7 +352,7 @@ class Generator:
         if not len(ok):
             order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
             ok = order[: max(1, len(order) // 4)]
-        return latents[[int(ok[rng.integers(len(ok))])]]
+        return latents[[int(ok[_spread_pick(len(ok), seed)])]]
 
     def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
                      mode: str | None = None) -> _Decoded:
@@ -532,6 +535,13 @@ class Generator:
         return Grasp(seed=d.seed, gf_hand_vertices=d.vertices_m.astype(np.float64) + centre,
                      gf_hand_faces=d.faces, gf_hand_parts=d.parts, hand=hand, metrics=metrics,
                      metrics_before_refine=before)
+
+
+def _spread_pick(count: int, seed: int) -> int:
+    """Index in ``range(count)`` for ``seed``: ``seed * 7919 mod count``. 7919 is prime, so
+    (for ``count`` < 7919) any ``count`` consecutive seeds give ``count`` distinct indices,
+    spread over the range rather than adjacent."""
+    return int((int(seed) * 7919) % max(int(count), 1))
 
 
 def default_checkpoint() -> Path:

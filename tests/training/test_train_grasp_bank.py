@@ -168,3 +168,13 @@ def test_fit_grasp_bank_keeps_every_training_grasp(fake_dataset: Path) -> None:
     centre = item["object_points"].mean(0)
     assert torch.allclose(w[0], item["wrist"] - centre, atol=0.02)
     assert torch.allclose(r[0], item["hand_rotation"], atol=1e-5)
+
+
+def test_spread_pick_gives_distinct_candidates_to_consecutive_seeds() -> None:
+    from model.pipeline.generator import _spread_pick
+
+    for count in (1, 2, 3, 7, 16, 64):
+        for start in (0, 5, 1000):
+            picks = [_spread_pick(count, start + k) for k in range(count)]
+            assert sorted(picks) == list(range(count))
+    assert _spread_pick(5, 12) == _spread_pick(5, 12)  # a function of the seed alone
