@@ -475,7 +475,8 @@ class Trainer:
         """Validation on rank 0 (posterior mean latents); saves ``best`` on improvement.
 
         ``val_loss`` is the masked reconstruction L1 hand + object in metres for the
-        grasping field, the mean vertex error in metres for the baseline.
+        grasping field, the mean vertex error in metres for the baseline;
+        ``val_object_code_std`` is the spread of the object codes (0: a collapsed encoder).
         """
         result: dict[str, float] = {}
         if self.dist.is_main and self.val_set is not None:
@@ -484,8 +485,13 @@ class Trainer:
             loader = DataLoader(self.val_set, batch_size=self.local_batch, shuffle=False)
             sums: dict[str, float] = {}
             count = 0
+            codes: list[torch.Tensor] = []
+            encode_object = getattr(self.net, "encode_object", None)
             for batch in loader:
-                terms = self.compute_losses(self._to_device(batch), weights, train=False)
+                batch = self._to_device(batch)
+                terms = self.compute_losses(batch, weights, train=False)
+                if encode_object is not None and "object_points" in batch:
+                    codes.append(encode_object(batch["object_points"]).float().cpu())
                 n = int(batch["object_points"].shape[0])
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + float(v) * n
@@ -506,6 +512,10 @@ class Trainer:
                 if "joints" in mean:  # mean joint distance of the joint head, metres
                     result["val_joints_m"] = mean["joints"] / GF_SCALE
             result["val_kl"] = mean["kl"]
+            if codes and sum(len(c) for c in codes) > 1:
+                # Spread of the object codes over the val grasps (mean per-dimension std):
+                # 0 is a dead object encoder, one code for every cloud (gf-grasp-v1 v1.3).
+                result["val_object_code_std"] = float(torch.cat(codes).std(dim=0).mean())
             self._log({"step": self.step, "event": "val", **result})
             if result["val_loss"] < self.best_val:
                 self.best_val = result["val_loss"]

@@ -228,6 +228,8 @@ def test_skeleton_part_head_trains_its_joints(fake_dataset: Path, tiny_preset: P
     joints = [r["joints_m"] for r in records if "joints_m" in r]
     assert len(joints) >= 2 and joints[-1] < joints[0]
     assert any("val_joints_m" in r for r in records)
+    spreads = [r["val_object_code_std"] for r in records if "val_object_code_std" in r]
+    assert spreads and all(s > 0 for s in spreads)  # a live object encoder
     net = load_checkpoint(tmp_path / "run" / "last.safetensors").model
     assert net.decoder.branch.joint_head is not None
     from training.field_eval import evaluate_field
