@@ -81,6 +81,13 @@ class ImageGraspDataset(GraspShardDataset):
         Shards kept open per process.
     extra_keys : tuple of str
         More shard arrays to read for :meth:`grasp` (e.g. hand parameters for evaluation).
+    object_inside_fraction : float
+        Share of an item's queries drawn from the stored queries inside the object (object
+        SDF < 0; the rest uniformly from all), instead of the ~16 % a uniform subset holds.
+        Under the L1 loss the predicted SDF at a point is the median of its targets, so a
+        field unsure where the object is predicts "outside" everywhere and has no object
+        surface; more inside points move that threshold (a share ``f`` instead of ``p``
+        weights inside points by about ``f (1 - p) / (p (1 - f))``). 0: uniform subset.
     extra_views : bool
         When augmenting, also draw from the shards' extra views (``<root>/views/``, see
         :mod:`training.data.views`) where they exist; ignored without ``augment``.
@@ -103,7 +110,7 @@ class ImageGraspDataset(GraspShardDataset):
                  crop_scale: tuple[float, float] = (1.15, 1.45), crop_shift: float = 0.08,
                  colour: float = 0.3, blur_prob: float = 0.3, blur_radius: float = 1.5,
                  cache_shards: int = 2, extra_keys: tuple[str, ...] = (),
-                 extra_views: bool = True):
+                 extra_views: bool = True, object_inside_fraction: float = 0.0):
         super().__init__(root, split, queries_per_grasp=queries_per_grasp,
                          object_points=object_points, seed=seed, max_grasps=max_grasps,
                          cache_shards=cache_shards)
@@ -119,6 +126,10 @@ class ImageGraspDataset(GraspShardDataset):
         self.colour = float(colour)
         self.blur_prob = float(blur_prob)
         self.blur_radius = float(blur_radius)
+        if not 0.0 <= object_inside_fraction < 1.0:
+            raise ValueError(f"object_inside_fraction must be in [0, 1), got "
+                             f"{object_inside_fraction}")
+        self.object_inside_fraction = float(object_inside_fraction)
         # Extra views per shard (0: none or not used); their arrays are memory-mapped.
         self.extra_view_counts = [view_count(self.root, p.stem) if (augment and extra_views)
                                   else 0 for p in self.paths]
@@ -177,6 +188,21 @@ class ImageGraspDataset(GraspShardDataset):
                 crop = crop.filter(ImageFilter.GaussianBlur(radius))
         return to_tensor(crop), box
 
+    def query_subset(self, arr: Mapping[str, np.ndarray], g: int,
+                     rng: np.random.Generator) -> np.ndarray:
+        """Sorted indices of the item's ``queries_per_grasp`` stored queries (uniform, or
+        with ``object_inside_fraction`` of them inside the object)."""
+        total_q = arr["query_points"].shape[1]
+        n = self.queries_per_grasp
+        n_in = int(round(self.object_inside_fraction * n))
+        inside = (np.flatnonzero(np.asarray(arr["object_sdf"][g]) < 0) if n_in > 0
+                  else np.zeros(0, dtype=np.int64))
+        if len(inside) == 0:
+            return np.sort(rng.choice(total_q, size=n, replace=n > total_q))
+        picked_in = rng.choice(inside, size=n_in, replace=n_in > len(inside))
+        rest = rng.choice(total_q, size=n - n_in, replace=n - n_in > total_q)
+        return np.sort(np.concatenate([picked_in, rest]))
+
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         s, g = self.index[i]
         arr = self._shard(s)
@@ -192,9 +218,7 @@ class ImageGraspDataset(GraspShardDataset):
             rel = np.asarray(x, dtype=np.float64) @ rot.T + shift
             return torch.from_numpy((rel * GF_SCALE).astype(np.float32))
 
-        total_q = arr["query_points"].shape[1]
-        sel = np.sort(rng.choice(total_q, size=self.queries_per_grasp,
-                                 replace=self.queries_per_grasp > total_q))
+        sel = self.query_subset(arr, g, rng)
         part = arr["hand_part"][g][sel].astype(np.int64)
         part[part == FAR_PART] = -1
         n_obj = arr["object_points"].shape[1]
@@ -231,7 +255,8 @@ def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
     """Train (augmented) and validation (plain, ``data.val_grasps``) sets of a preset's
     ``data`` section: ``image_size``, ``queries_per_grasp``, ``object_points``,
     ``augment`` (default true), ``extra_views`` (default true: draw training images from
-    the extra views too where ``graspfield data add-views`` wrote them) and optional
+    the extra views too where ``graspfield data add-views`` wrote them),
+    ``object_inside_fraction`` (default 0; training set only) and optional
     ``crop_scale``, ``crop_shift``, ``colour``, ``blur_prob``. The validation set is None
     when the dataset has no val split."""
     dcfg = config["data"]
@@ -242,7 +267,9 @@ def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
     }
     aug = {k: dcfg[k] for k in ("crop_scale", "crop_shift", "colour", "blur_prob") if k in dcfg}
     train = ImageGraspDataset(root, "train", augment=bool(dcfg.get("augment", True)), seed=seed,
-                              extra_views=bool(dcfg.get("extra_views", True)), **common, **aug)
+                              extra_views=bool(dcfg.get("extra_views", True)),
+                              object_inside_fraction=float(dcfg.get("object_inside_fraction", 0.0)),
+                              **common, **aug)
     try:
         val: ImageGraspDataset | None = ImageGraspDataset(
             root, "val", augment=False, seed=seed + 1,

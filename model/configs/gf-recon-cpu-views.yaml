@@ -5,23 +5,25 @@
 # the image (a randomly initialised ResNet needs ~700+ steps before it reads even the hand
 # pose), so their hand was a mean blob around the root and their object SDF, averaged over
 # hand orientations, never went negative. Hence:
-# - a joint head on the image code (21 root-relative joints, mean distance, weight 0.5): a
-#   dense pose signal straight into the encoder;
-# - 512 queries per image (was 1024: the decoder dominates a CPU step) and lr 1e-3, for
-#   more encoder updates in the same time;
+# - a linear joint head on the image code (21 root-relative joints, mean distance, weight 1):
+#   a dense pose signal straight into the encoder (an MLP head died: no gradient at all);
+# - 64-px crops, lr 2e-3: the settings under which an encoder-only probe started to read the
+#   pose (~700 steps; at 128 px / lr 1e-3 the full model read nothing in 2,000 steps);
+# - 512 queries per image (was 1024: the decoder dominates a CPU step);
 # - the object SDF supervised at every query from the start (no other-mesh mask);
 # - gradient clipping 1.0 and the pass-through clamp (session 3).
 inherit_from: gf-recon-cpu-l.yaml
 model:
-  joint_head: {hidden: 256}
+  joint_head: {hidden: 0}
 data:
+  image_size: 64
   extra_views: true
   queries_per_grasp: 512
 train:
-  lr: 1.0e-3
+  lr: 2.0e-3
   grad_clip: 1.0
   clamp_pass_through: true
   val_every: 1000
 losses:
   mask_other_mesh: false
-  joints: {weight: 0.5}
+  joints: {weight: 1.0}

@@ -176,12 +176,15 @@ class ImageGraspField(nn.Module):
         :func:`model.nets.decoder.build_decoder` config (``branches`` 1 or 2 = "2De").
         ``hand_frame`` is not supported here (the frame is already hand-root-centric).
     joint_head : mapping, optional
-        With it (``hidden``: 256), an MLP regresses the 21 hand joints (GF units,
-        hand-root camera frame) from the image code, output ``hand_joints``: the trainer's
+        With it, a linear layer (``hidden`` 0, the default; > 0: an MLP with one ReLU layer
+        that wide) regresses the 21 hand joints (GF units, hand-root camera frame) from the
+        image code, output ``hand_joints``: the trainer's
         joint loss (``losses.joints``) then supervises the image encoder directly with the
         hand pose, a denser signal than the SDFs alone. The decoder's linear part head is
         kept (the decoder's own ``part_joints`` head also reads the latent, but its
-        skeleton-aware part features cost ~35 % of a CPU training step).
+        skeleton-aware part features cost ~35 % of a CPU training step). Measured: a
+        two-hidden-layer MLP head died (all ReLUs off, zero gradient into the encoder) within
+        the first 1,000 steps at lr 1e-3 and 2e-3; the linear head cannot.
     """
 
     def __init__(self, image_dim: int = 256, image_encoder: Mapping[str, Any] | None = None,
@@ -208,11 +211,11 @@ class ImageGraspField(nn.Module):
         self.latent_dim = self.image_dim + self.object_dim
         self.decoder = build_decoder(self.latent_dim, dec)
         self.joint_head: nn.Module | None = None
-        if joint_head:
-            hidden = int(dict(joint_head).get("hidden", 256))
-            self.joint_head = nn.Sequential(
-                nn.Linear(self.latent_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden),
-                nn.ReLU(), nn.Linear(hidden, 3 * NUM_JOINTS))
+        if joint_head is not None:
+            hidden = int(dict(joint_head).get("hidden", 0))
+            self.joint_head = (nn.Linear(self.latent_dim, 3 * NUM_JOINTS) if hidden <= 0 else
+                               nn.Sequential(nn.Linear(self.latent_dim, hidden), nn.ReLU(),
+                                             nn.Linear(hidden, 3 * NUM_JOINTS)))
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> ImageGraspField:

@@ -55,6 +55,10 @@ HAND_BOX_M = 0.25
 OBJECT_BOX_M = 1.0 / GF_SCALE
 """Half side (metres) of the object's meshing box: the whole GF cube [-1, 1]³."""
 MIN_HAND_VERTICES = 50
+RECON_FIT = {"num_inits": 2, "rigid_steps": 20, "full_steps": 80, "num_points": 600}
+"""The hand fit's defaults here: lighter than :class:`FitConfig`'s (4 initialisations of
+30 + 120 steps on 800 points), which took 3.5 s of a 7.5 s ``POST /reconstruct`` on one
+shared thread (measured with the session-4 network, docs/MODEL_CARD.md)."""
 
 
 @dataclass
@@ -71,7 +75,7 @@ class ReconstructorConfig:
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the SDFs for adaptive meshing
     crop_scale : crop side / larger side of the hand+object box (training's mean)
-    fit : settings of the hand fit
+    fit : settings of the hand fit (default :data:`RECON_FIT`)
     metrics : compute contact / penetration metrics
     """
 
@@ -82,7 +86,7 @@ class ReconstructorConfig:
     chunk_size: int = 4096
     lipschitz: float = 1.0
     crop_scale: float = DEFAULT_CROP_SCALE
-    fit: FitConfig = field(default_factory=FitConfig)
+    fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
     metrics: bool = True
 
 

@@ -142,6 +142,10 @@ def test_joint_head_regresses_joints_from_the_image_code() -> None:
     out["hand_joints"].square().sum().backward()
     assert net.image_encoder.fc.weight.grad is not None
     assert float(net.image_encoder.fc.weight.grad.abs().sum()) > 0
+    linear = _tiny("gf-recon-cpu")
+    linear["model"]["joint_head"] = {}  # default: one linear layer (cannot die)
+    head = build_model(linear).joint_head
+    assert isinstance(head, torch.nn.Linear) and head.out_features == 63
     plain = build_model(_tiny("gf-recon-cpu"))
     assert "hand_joints" not in plain(image, queries)
     with pytest.raises(ValueError, match="joint_head"):

@@ -160,3 +160,18 @@ def test_add_views_command(rendered: Path) -> None:
     assert again.exit_code == 0 and "wrote 0 side files" in again.output
     bad = CliRunner().invoke(app, ["data", "add-views", str(rendered.parent / "nothing")])
     assert bad.exit_code == 2
+
+
+def test_object_inside_fraction_oversamples_inside_queries(rendered: Path) -> None:
+    kw = {"image_size": 32, "queries_per_grasp": 400, "object_points": 32, "augment": True}
+    uniform = ImageGraspDataset(rendered, "train", **kw)
+    inside = ImageGraspDataset(rendered, "train", object_inside_fraction=0.5, **kw)
+    share_u = np.mean([float((uniform[i]["object_sdf"] < 0).float().mean()) for i in range(3)])
+    share_i = np.mean([float((inside[i]["object_sdf"] < 0).float().mean()) for i in range(3)])
+    assert share_i >= 0.5 and share_i > share_u + 0.2
+    item = inside[0]
+    assert item["query_points"].shape == (400, 3)
+    # the same seeded draw twice
+    assert torch.equal(inside[0]["query_points"], item["query_points"])
+    with pytest.raises(ValueError):
+        ImageGraspDataset(rendered, "train", object_inside_fraction=1.0, **kw)
