@@ -75,6 +75,11 @@ class ReconstructorConfig:
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the SDFs for adaptive meshing
     crop_scale : crop side / larger side of the hand+object box (training's mean)
+    object_radius_m : the object SDF is read as "outside" farther than this from the hand
+        root (``max(sdf, |x| - r)``) and meshed in that cube: training queries lie in the
+        hand+object box grown by 3 cm, and beyond it the field is unsupervised (measured
+        with gf-recon-v1: without the bound its object mesh was a sheet 14–37 cm from the
+        root). None: the whole GF cube, unbounded
     fit : settings of the hand fit (default :data:`RECON_FIT`)
     metrics : compute contact / penetration metrics
     """
@@ -86,6 +91,7 @@ class ReconstructorConfig:
     chunk_size: int = 4096
     lipschitz: float = 1.0
     crop_scale: float = DEFAULT_CROP_SCALE
+    object_radius_m: float | None = 0.25
     fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
     metrics: bool = True
 
@@ -211,6 +217,24 @@ class Reconstructor:
                             resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
                             chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz)
 
+    def _object_mesh(self, lf: LatentField):
+        radius = self.config.object_radius_m
+        if radius is None:
+            return self._mesh(lf, "object_sdf", OBJECT_BOX_M)
+        cfg = self.config
+        raw = lf.sdf("object_sdf")
+        r_gf = float(radius) * GF_SCALE
+
+        def bounded(points: np.ndarray) -> np.ndarray:
+            return np.maximum(raw(points), np.linalg.norm(points, axis=1) - r_gf
+                              ).astype(np.float32)
+
+        half = min(r_gf + 0.02, 1.0)  # a margin so the ball's surface is inside the box
+        bounds = (np.full(3, -half), np.full(3, half))
+        return extract_mesh(bounded, bounds, mode=cfg.mode,  # type: ignore[arg-type]
+                            resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
+                            chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz)
+
     # ------------------------------------------------------------------ API
     def reconstruct(self, image: ArrayLike | Image.Image, object_points: ArrayLike | None = None,
                     fit_hand: bool = True, box: Box | None = None, seed: int = 0
@@ -254,7 +278,7 @@ class Reconstructor:
         parts = vertex_parts(lf, hand_mesh.vertices)
         timings["hand_mesh"] = time.perf_counter() - t
         t = time.perf_counter()
-        obj_mesh = self._mesh(lf, "object_sdf", OBJECT_BOX_M)
+        obj_mesh = self._object_mesh(lf)
         obj_v = (obj_mesh.vertices / GF_SCALE).astype(np.float64)
         obj_f = np.asarray(obj_mesh.faces, dtype=np.int64)
         timings["object_mesh"] = time.perf_counter() - t

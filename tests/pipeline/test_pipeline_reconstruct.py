@@ -132,3 +132,18 @@ def test_crop_resize_fills_outside_with_the_background() -> None:
     uv = project_points([[0, 0, 1.0], [0.1, 0, 1.0], [0, 0, -1.0]], K, np.eye(4))
     np.testing.assert_allclose(uv, [[32, 24], [42, 24]])  # behind the camera: dropped
     assert tight_box(uv) == (32.0, 24.0, 42.0, 24.0)
+
+
+def test_object_is_read_as_outside_beyond_object_radius(tiny_checkpoint: Path) -> None:
+    """The object sphere reaches 12.5 cm from the root: a 7 cm bound cuts it there (and
+    closes it on the ball), the default 25 cm bound leaves it whole."""
+    cut = ReconstructorConfig(resolution=40, object_radius_m=0.07, metrics=False)
+    res = Reconstructor.from_checkpoint(tiny_checkpoint, config=cut).reconstruct(
+        sphere_scene_image(), fit_hand=False)
+    dist = np.linalg.norm(res.object_vertices, axis=1)
+    assert len(dist) > 100 and dist.max() < 0.07 + 0.01
+    whole = Reconstructor.from_checkpoint(
+        tiny_checkpoint, config=ReconstructorConfig(resolution=40, metrics=False)
+    ).reconstruct(sphere_scene_image(), fit_hand=False)
+    assert ReconstructorConfig().object_radius_m == 0.25
+    assert np.linalg.norm(whole.object_vertices, axis=1).max() > 0.12
