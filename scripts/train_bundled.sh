@@ -31,10 +31,14 @@ graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" 
 cp "$RUNS/gf-grasp-v7/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
-# 4. single-image reconstruction gf-recon-v1 (GF+L: one decoder, interpenetration + contact
-#    losses from half-way; issue 7), ~15 min; one torch thread (two threads on cores shared
-#    with another job ran 8x slower: oversubscription)
-graspfield train --config gf-recon-cpu-l --data "$DATA" --out "$RUNS/gf-recon-v1" --bf16 --threads 1 \
-  --steps 2000
-# Not bundled yet: this run diverged at step 1840 (docs/MODEL_CARD.md). Once a run is good:
-# cp "$RUNS/gf-recon-v1/last.safetensors" model/checkpoints/gf-recon-v1.safetensors  # not best: val_loss is masked before the switch, unmasked after
+# 4. single-image reconstruction gf-recon-v1 (issue 7; docs/MODEL_CARD.md, gf-recon): 16 extra
+#    random views per training grasp (~6 min), then GF+L in two stages on one torch thread:
+#    stage 1 the views preset with a joint head (4,000 of an 11,000-step schedule, ~14 min),
+#    stage 2 warm-started from it with a quarter of the queries inside the object (7,500
+#    steps, ~27 min).
+graspfield data add-views "$DATA" --views 16 --workers 1
+graspfield train --config gf-recon-cpu-views --data "$DATA" --out "$RUNS/gf-recon-v6" --bf16 --threads 1 \
+  --steps 11000 --stop-at 4000
+graspfield train --config gf-recon-cpu-views-inside --data "$DATA" --out "$RUNS/gf-recon-v7" --bf16 \
+  --threads 1 --steps 7500 --set train.init_from="$RUNS/gf-recon-v6/last.safetensors"
+cp "$RUNS/gf-recon-v7/last.safetensors" model/checkpoints/gf-recon-v1.safetensors
