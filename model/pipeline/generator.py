@@ -66,14 +66,14 @@ class GeneratorConfig:
         and the mean-pose hand in the frame sinks at most ``frame_max_depth_m`` into the
         object's cloud SDF (see draw_latent)
     sampler : "auto" (the checkpoint's grasp bank if it has one, else its Gaussian prior),
-        "bank" or "gaussian"; see ``GraspingFieldVAE.sample_latent``
+        "bank" (refused for a checkpoint without a bank) or "gaussian"; see draw_latent
     bank_neighbours, bank_min_fingers, bank_contact_m, bank_max_depth_m : bank sampling:
         the draw screens the ``bank_neighbours`` (None: the checkpoint's ``bank_k``) bank
         grasps of the objects most like the cloud (shape descriptor), carried over by the
         principal axes, each grasp's own hand placed in its frame against the object's
         cloud SDF, and picks by seed among those with at least ``bank_min_fingers``
         fingers within ``bank_contact_m`` of the surface that sink at most
-        ``bank_max_depth_m`` (see ``_bank_draw``). 4 fingers against 3 (bundled v1.4, 20
+        ``bank_max_depth_m`` (see ``_bank_candidates``). 4 fingers against 3 (bundled v1.4, 20
         unseen procedural objects x 3 grasps, ``scripts/ab_refine.py --gen-set``):
         simulation 4.56 -> 3.55 cm (median 2.47 -> 1.68), fingers in contact 3.58 ->
         4.08, volume 1.19 -> 1.52 cm³; 5 fingers: 4.29 cm (more draws fall back); 64
@@ -129,6 +129,9 @@ class GeneratorConfig:
     object_sdf_points: int = 3000
 
 
+SAMPLERS = ("auto", "bank", "gaussian")
+
+
 @dataclass
 class _Decoded:
     seed: int
@@ -174,6 +177,11 @@ class Generator:
         self.metadata = dict(metadata or {})
         self.hand = hand or load_hand_model()
         self.config = config or GeneratorConfig()
+        if self.config.sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, "
+                             f"got {self.config.sampler!r}")
+        if self.config.sampler == "bank" and not getattr(self.net, "has_bank", False):
+            raise ValueError("this checkpoint has no grasp bank (graspfield fit-prior --bank)")
         data_cfg = (self.metadata.get("config") or {}).get("data", {})
         self.num_object_points = int(data_cfg.get("object_points", 1024))
 
@@ -258,7 +266,7 @@ class Generator:
         """One decoder latent for grasp seed ``seed``, (1, latent_dim).
 
         Checkpoints with a grasp bank (unless ``config.sampler`` is "gaussian"): see
-        :meth:`_bank_draw`. Hand-frame fields: up to ``config.frame_tries`` prior draws (seeds ``seed``,
+        :meth:`_bank_candidates`. Hand-frame fields: up to ``config.frame_tries`` prior draws (seeds ``seed``,
         ``seed + 1_000_003``, ...); the first whose palm centre lies within
         ``config.palm_reach_m`` of the object cloud — and, given ``object_sdf``, whose
         mean-pose hand placed in the frame sinks at most ``config.frame_max_depth_m`` into
@@ -269,7 +277,8 @@ class Generator:
         decoder = getattr(self.net, "decoder", None)
         tries = max(1, int(self.config.frame_tries))
         if self.sampler == "bank":
-            return self._bank_draw(object_code, centred_points, seed, object_sdf)
+            return self._bank_pick(self._bank_candidates(object_code, centred_points,
+                                                         object_sdf), seed)
         if getattr(decoder, "frame_head", None) is None or tries == 1:
             return self.net.sample_latent(object_code, 1, seed)
         from scipy.spatial import cKDTree
@@ -296,9 +305,10 @@ class Generator:
         assert best is not None
         return best
 
-    def _bank_draw(self, object_code: torch.Tensor, centred_points: NDArray[np.float64],
-                   seed: int, object_sdf: CloudSDF | None) -> torch.Tensor:
-        """A bank grasp's latent, (1, latent_dim), carried over and screened.
+    def _bank_candidates(self, object_code: torch.Tensor, centred_points: NDArray[np.float64],
+                         object_sdf: CloudSDF | None
+                         ) -> tuple[torch.Tensor, NDArray[np.int64]]:
+        """The grasp bank's candidate latents for a cloud and the rows a draw picks from.
 
         The ``bank_neighbours`` (None: the checkpoint's ``bank_k``) bank grasps whose
         objects' shape descriptors are nearest to the cloud's
@@ -307,17 +317,16 @@ class Generator:
         ``F``: wrist frame ``(A R, A w)``. Each candidate's own hand (stored vertices,
         part-labelled) is placed in its frame and measured with the object's cloud SDF:
         fingers (thumb..little) with a vertex within ``bank_contact_m`` of the surface,
-        and the deepest vertex. ``seed`` picks uniformly among those with >=
-        ``bank_min_fingers`` fingers sinking <= ``bank_max_depth_m``; if none qualifies,
-        among the best quarter by (fingers, depth); without an SDF, among all. The pick
-        depends on the seed alone (a grasp stays reproducible alone) and any ``m``
-        consecutive seeds pick ``m`` different candidates of ``m`` (see
-        :func:`_spread_pick`), so a request's grasps repeat only when fewer candidates
-        qualify than grasps were asked for. The latent is ``[bank z, carried frame,
-        object_code]``.
+        and the deepest vertex. Eligible: those with >= ``bank_min_fingers`` fingers
+        sinking <= ``bank_max_depth_m``; if none qualifies, the best quarter by (fingers,
+        depth); without an SDF, all. A latent is ``[bank z, carried frame, object_code]``.
+
+        Returns
+        -------
+        latents (C, latent_dim), eligible (M,) row indices into them; :meth:`_bank_pick`
         """
         from model.geometry.shape import AXIS_FLIPS, shape_descriptor
-        from model.nets.decoder import frame_vector
+        from model.nets.decoder import frame_vector, rot6d_columns_to_matrix
 
         cfg = self.config
         net: Any = self.net
@@ -325,10 +334,10 @@ class Generator:
         k = min(int(cfg.bank_neighbours or int(net.bank_k)), len(net.bank_z))
         dist = torch.linalg.vector_norm(net.bank_shape.double() - torch.as_tensor(desc), dim=1)
         near = dist.topk(k, largest=False).indices  # (k,)
-        with torch.no_grad():
-            bank_rot, bank_wrist = (x.double() for x in net.decoder.hand_frame(
-                torch.cat([torch.zeros(k, net.hand_latent_dim), net.bank_frame[near],
-                           torch.zeros(k, net.object_dim)], dim=1)))
+        stored = net.bank_frame[near].float()  # frame_vector layout: [p, R[:, 0], R[:, 1]]
+        # Gram-Schmidt in float32, as the decoder's frame head reads the stored frame.
+        bank_rot = rot6d_columns_to_matrix(stored[:, 3:9]).double()
+        bank_wrist = stored[:, :3].double()
         align = (torch.as_tensor(axes)[None, None] @ torch.as_tensor(AXIS_FLIPS)[None]
                  @ net.bank_axes[near].double().transpose(1, 2)[:, None])  # (k, 4, 3, 3)
         rot = (align @ bank_rot[:, None]).reshape(-1, 3, 3)
@@ -339,7 +348,7 @@ class Generator:
                              object_code.detach().float().cpu().expand(len(source), -1)], dim=1)
         latents = latents.to(device=object_code.device, dtype=object_code.dtype)
         if object_sdf is None or not net.bank_hand.shape[1]:
-            return latents[[_spread_pick(len(latents), seed)]]
+            return latents, np.arange(len(latents))
         with torch.no_grad():
             hands = net.bank_hand[source].float()
             world = (hands @ rot.float().transpose(1, 2) + wrist.float()[:, None, :]) / GF_SCALE
@@ -352,6 +361,16 @@ class Generator:
         if not len(ok):
             order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
             ok = order[: max(1, len(order) // 4)]
+        return latents, ok
+
+    @staticmethod
+    def _bank_pick(candidates: tuple[torch.Tensor, NDArray[np.int64]], seed: int
+                   ) -> torch.Tensor:
+        """The eligible candidate of ``seed``, (1, latent_dim). The pick depends on the
+        seed alone (a grasp stays reproducible alone), and any ``m`` consecutive seeds pick
+        the ``m`` eligible candidates once each (:func:`_spread_pick`), so a request's
+        grasps repeat only when fewer qualify than grasps were asked for."""
+        latents, ok = candidates
         return latents[[int(ok[_spread_pick(len(ok), seed)])]]
 
     def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
@@ -433,8 +452,13 @@ class Generator:
         if getattr(self.net, "has_frame", False) and self.config.frame_tries > 1:
             obj_sdf = self.object_sdf(sdf_cloud, object_latent)  # also the refinement's
         with torch.no_grad():
-            latents = torch.cat([self.draw_latent(code, centred, seed + k, obj_sdf)
-                                 for k in range(num_grasps)])
+            if self.sampler == "bank":  # the candidates are the request's, picks per seed
+                bank = self._bank_candidates(code, centred, obj_sdf)
+                latents = torch.cat([self._bank_pick(bank, seed + k)
+                                     for k in range(num_grasps)])
+            else:
+                latents = torch.cat([self.draw_latent(code, centred, seed + k, obj_sdf)
+                                     for k in range(num_grasps)])
         timings["encode"] = time.perf_counter() - t0
 
         t = time.perf_counter()

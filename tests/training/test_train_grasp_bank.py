@@ -121,6 +121,9 @@ def test_bank_draw_carries_the_grasp_into_a_rotated_object_and_screens_it() -> N
         draws = [gen.draw_latent(code, cloud, seed=s, object_sdf=sdf) for s in range(8)]
         unscreened = {float(gen.draw_latent(code, cloud, seed=s)[0, 0]) for s in range(16)}
     assert {float(d[0, 0]) for d in draws} == {0.0}  # always the touching grasp
+    # a request computes the candidates once and picks per seed: the same latents
+    bank = gen._bank_candidates(code, cloud, sdf)
+    assert all(torch.equal(gen._bank_pick(bank, s), d) for s, d in enumerate(draws))
     assert unscreened == {0.0, 1.0}  # without the object SDF: any candidate
     for d in draws:  # its frame, carried over: the hand touches the rotated box
         r, w = net.decoder.hand_frame(d)
@@ -178,3 +181,12 @@ def test_spread_pick_gives_distinct_candidates_to_consecutive_seeds() -> None:
             picks = [_spread_pick(count, start + k) for k in range(count)]
             assert sorted(picks) == list(range(count))
     assert _spread_pick(5, 12) == _spread_pick(5, 12)  # a function of the seed alone
+
+
+def test_generator_refuses_unknown_samplers_and_a_missing_bank() -> None:
+    net = _net()
+    with pytest.raises(ValueError, match="sampler must be one of"):
+        Generator(net, {}, config=GeneratorConfig(sampler="nearest"))
+    with pytest.raises(ValueError, match="no grasp bank"):
+        Generator(net, {}, config=GeneratorConfig(sampler="bank"))
+    assert Generator(net, {}, config=GeneratorConfig(sampler="auto")).sampler == "gaussian"

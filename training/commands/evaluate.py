@@ -84,15 +84,13 @@ def evaluate(
         objs = folder_objects(objects, max_objects)  # type: ignore[arg-type]
     if not objs:
         raise typer.BadParameter("no objects to evaluate")
-    if sampler not in ("auto", "bank", "gaussian"):
-        raise typer.BadParameter(f"--sampler must be auto, bank or gaussian, got {sampler!r}")
     gen_config = _generator_config(GeneratorConfig(resolution=resolution, sampler=sampler),
                                    set_ or [])
-    gen = Generator.from_checkpoint(checkpoint[0] if checkpoint else default_checkpoint(),
-                                    config=gen_config)
-    if sampler == "bank" and not getattr(gen.net, "has_bank", False):
-        raise typer.BadParameter("this checkpoint has no grasp bank (graspfield fit-prior "
-                                 "--bank)")
+    try:
+        gen = Generator.from_checkpoint(checkpoint[0] if checkpoint else default_checkpoint(),
+                                        config=gen_config)
+    except ValueError as exc:  # unknown sampler, or "bank" without one
+        raise typer.BadParameter(str(exc)) from exc
     base = load_checkpoint(baseline).model if baseline is not None else None
     report = evaluate_grasp_synthesis(gen, objs, samples_per_object, seed, base, simulate,
                                       progress=typer.echo)

@@ -123,15 +123,14 @@ def generate(
 
     from model.pipeline.generator import Generator, GeneratorConfig, default_checkpoint
 
-    if sampler not in ("auto", "bank", "gaussian"):
-        raise typer.BadParameter(f"--sampler must be auto, bank or gaussian, got {sampler!r}")
     torch.set_num_threads(threads)
-    points, object_mesh = load_object(object_file, units, seed)
     path = checkpoint or default_checkpoint()
-    gen = Generator.from_checkpoint(path, config=GeneratorConfig(resolution=resolution,
-                                                                 sampler=sampler))
-    if sampler == "bank" and gen.sampler != "bank":
-        raise typer.BadParameter(f"{path} has no grasp bank (graspfield fit-prior --bank)")
+    try:
+        gen = Generator.from_checkpoint(path, config=GeneratorConfig(resolution=resolution,
+                                                                     sampler=sampler))
+    except ValueError as exc:  # unknown sampler, or "bank" without one
+        raise typer.BadParameter(f"{path}: {exc}") from exc
+    points, object_mesh = load_object(object_file, units, seed)
     result = gen.generate(points, num, seed, refine=refine, object_mesh=object_mesh)
     out.mkdir(parents=True, exist_ok=True)
     scene = trimesh.Scene()
