@@ -33,7 +33,9 @@ class GraspGenerator(Protocol):
 
     def generate(self, object_points: np.ndarray, num_grasps: int, seed: int,
                  refine: bool = True,
-                 object_mesh: tuple[np.ndarray, np.ndarray] | None = None) -> GenerationResult:
+                 object_mesh: tuple[np.ndarray, np.ndarray] | None = None,
+                 hold_test: bool | None = None,
+                 gravity: tuple[float, float, float] | None = None) -> GenerationResult:
         ...
 
 
@@ -59,8 +61,10 @@ def default_generator_factory(path: Path, hand_model_path: Path | None,
         return Reconstructor.from_checkpoint(path, hand=hand)  # type: ignore[return-value]
     # The pre-refinement metrics double the metrics' cost of a request; the service reports
     # the metrics of the hand it returns (``graspfield eval`` measures before and after).
+    # The hold test is on (a request can turn it off: ``hold_test``).
     return Generator.from_checkpoint(path, hand=hand,
-                                     config=GeneratorConfig(metrics_before_refine=False))
+                                     config=GeneratorConfig(metrics_before_refine=False,
+                                                            hold_test=True))
 
 
 @dataclass

@@ -88,6 +88,8 @@ def grasp_out(index: int, grasp: Grasp, units: str) -> GraspOut:
             fit_error=fit_error if np.isfinite(fit_error) else None),
         metrics=_metrics(grasp.metrics),
         metrics_before_refine=_metrics(grasp.metrics_before_refine),
+        hold_cm=getattr(grasp, "hold_cm", None),
+        attempts=int(getattr(grasp, "attempts", 1)),
     )
 
 

@@ -6,9 +6,10 @@ paper's units and say so in their names (``penetration_depth_cm``).
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from model.hand import KEYPOINT_NAMES, PART_NAMES
 
@@ -35,9 +36,26 @@ class GraspParams(BaseModel):
                              description="Same seed, same grasps; drawn and returned if omitted.")
     units: Units = Field("m", description="Units of the object coordinates and of the response.")
     refine: bool = Field(True, description="Refine the fitted hand against the object.")
+    hold_test: bool = Field(
+        True, description="Physics check of each grasp (pybullet: the hand held fixed, the "
+                          "object under gravity, against the surface reconstructed from the "
+                          "points); a grasp the object falls out of (> 2 cm in 0.15 s) is "
+                          "drawn again, at most 3 draws per grasp, so a request can cost up to "
+                          "3x. Each grasp reports `hold_cm` and `attempts`.")
+    gravity: tuple[float, float, float] = Field(
+        (0.0, 0.0, -1.0), description="Direction of gravity for the hold test in the "
+                                      "object's frame (any length, not zero).")
     include_object_mesh: bool = Field(
         False, description="Return the object (mesh if uploaded, else the points used).")
     model: str | None = Field(None, description="Model name from GET /models (default: first).")
+
+    @field_validator("gravity")
+    @classmethod
+    def _gravity_not_zero(cls, value: tuple[float, float, float]) -> tuple[float, float, float]:
+        norm = math.sqrt(sum(float(v) ** 2 for v in value))
+        if not (math.isfinite(norm) and norm > 0.0):
+            raise ValueError("gravity must be a finite, non-zero direction")
+        return value
 
 
 class GraspJSONRequest(GraspParams):
@@ -145,6 +163,11 @@ class GraspOut(BaseModel):
         None, description="The fitted hand before refinement: equal to `metrics` when "
                           "refine=false, else null (the server skips them to halve the "
                           "metrics' cost; `graspfield eval` reports before and after).")
+    hold_cm: float | None = Field(
+        None, description="Hold test: simulated object displacement (cm) against the "
+                          "surface reconstructed from the points; null when it did not run.")
+    attempts: int = Field(1, description="Draws this grasp took (> 1: earlier draws "
+                                         "failed the hold test).")
 
 
 class ObjectOut(BaseModel):

@@ -35,7 +35,8 @@ class GraspingFieldVAE(nn.Module):
         Hand latent width (256).
     encoder : mapping
         ``hidden_dim`` (256: point features 512 wide), ``num_blocks`` (5) and
-        ``log_std_offset`` (0; see :class:`model.nets.pointnet.HandEncoder`).
+        ``log_std_offset`` (0; see :class:`model.nets.pointnet.HandEncoder`) and the object
+        encoder's ``final_activation`` ("relu"; see :class:`model.nets.pointnet.ResnetPointnet`).
     decoder : mapping
         See :func:`model.nets.decoder.build_decoder`; ``hand_frame: true`` makes this a
         hand-frame field (below).
@@ -69,7 +70,9 @@ class GraspingFieldVAE(nn.Module):
         self.has_frame = bool(decoder.pop("hand_frame", False))
         self.frame_dim = FRAME_DIM if self.has_frame else 0
         self.latent_dim = object_dim + hand_latent_dim + self.frame_dim
-        self.object_encoder = ResnetPointnet(object_dim, hidden, num_blocks=blocks)
+        self.object_encoder = ResnetPointnet(
+            object_dim, hidden, num_blocks=blocks,
+            final_activation=str(encoder.get("final_activation", "relu")))
         self.hand_encoder = HandEncoder(hand_latent_dim, object_dim, hidden, num_blocks=blocks,
                                         log_std_offset=float(encoder.get("log_std_offset", 0.0)))
         self.decoder = build_decoder(self.latent_dim, decoder,

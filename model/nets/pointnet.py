@@ -12,6 +12,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+FINAL_ACTIVATIONS = ("relu", "leaky_relu")
+LEAKY_SLOPE = 0.1
+
 
 class ResnetBlockFC(nn.Module):
     """Fully connected residual block (pre-activation), as in Occupancy Networks.
@@ -62,6 +65,12 @@ class ResnetPointnet(nn.Module):
         Number of residual blocks (5 in the paper).
     dim : int
         Point dimension (3).
+    final_activation : str
+        Activation of the pooled features before ``fc_c``: "relu" (Occupancy Networks,
+        the paper) or "leaky_relu" (slope 0.1). With "relu" the encoder can die: once
+        every pooled feature is <= 0 the code is ``fc_c``'s bias for every cloud and no
+        gradient reaches the encoder again (gf-grasp-v1 v1.3's object encoder, found in
+        session 9). "leaky_relu" keeps a gradient through negative features.
     """
 
     def __init__(
@@ -71,8 +80,12 @@ class ResnetPointnet(nn.Module):
         cond_dim: int = 0,
         num_blocks: int = 5,
         dim: int = 3,
+        final_activation: str = "relu",
     ):
         super().__init__()
+        if final_activation not in FINAL_ACTIVATIONS:
+            raise ValueError(f"final_activation must be one of {FINAL_ACTIVATIONS}, "
+                             f"got {final_activation!r}")
         if cond_dim >= 2 * hidden_dim:
             raise ValueError(f"cond_dim {cond_dim} must be < 2 * hidden_dim = {2 * hidden_dim}")
         self.c_dim = c_dim
@@ -82,7 +95,9 @@ class ResnetPointnet(nn.Module):
             [ResnetBlockFC(2 * hidden_dim, hidden_dim) for _ in range(num_blocks)]
         )
         self.fc_c = nn.Linear(hidden_dim, c_dim)
-        self.actvn = nn.ReLU()
+        self.final_activation = final_activation
+        self.actvn: nn.Module = (nn.ReLU() if final_activation == "relu"
+                                 else nn.LeakyReLU(LEAKY_SLOPE))
 
     def forward(self, points: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
         """Encode a point cloud.

@@ -1,7 +1,10 @@
 """Grasp-synthesis evaluation (the paper's Table 1 layout) and the meshing benchmark.
 
 Columns: ``GT`` (the dataset's synthesised grasps), ``Baseline`` (the parameter-regressing
-VAE), ``GF`` (field → mesh → fit, the paper's pipeline) and ``GF + refinement``. Rows:
+VAE), ``GF`` (field → mesh → fit, the paper's pipeline), ``GF + refinement`` and, when the
+generator runs its hold test (``GeneratorConfig.hold_test``), ``GF + refinement + hold
+test``: the same grasps' first attempts fill the two GF columns (what the generator returns
+without the test), the attempts the test kept fill the last. Rows:
 contact ratio (%), intersection volume (cm³, 0.5 cm voxels), intersection depth (cm),
 simulation displacement mean ± std (cm, gravity −z), diversity (k-means entropy and
 cluster size on object-frame keypoints) and time per grasp (s). All metrics are measured
@@ -29,6 +32,7 @@ from model.metrics.solid import Solid as _Solid
 from model.pipeline.results import GraspMetrics
 
 COLUMNS = ("GT", "Baseline", "GF", "GF + refinement")
+HOLD_COLUMN = "GF + refinement + hold test"
 ROWS = ("contact ratio %", "intersection volume cm3", "intersection depth cm",
         "simulation displacement cm", "diversity entropy", "diversity cluster size cm",
         "time per grasp s")
@@ -166,7 +170,10 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
     hand = generator.hand
     faces = np.asarray(hand.faces)
     parts = np.asarray(hand.vertex_parts)
-    cols = {c: _Column() for c in COLUMNS}
+    hold = bool(getattr(generator.config, "hold_test", False)) \
+        and int(getattr(generator.config, "hold_attempts", 1)) > 1
+    columns = COLUMNS + ((HOLD_COLUMN,) if hold else ())
+    cols = {c: _Column() for c in columns}
     failed = 0
     stage_times: dict[str, list[float]] = {}
     per_grasp: list[dict[str, Any]] = []
@@ -196,7 +203,31 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
         n = max(len(res.grasps), 1)
         total = res.timings["total"] - res.timings.get("metrics", 0.0)
         without_refine = total - res.timings.get("refine", 0.0)
-        for g, grasp in enumerate(res.grasps):
+        if hold:
+            # The two GF columns from each grasp's first attempt (what the generator
+            # returns without the test); the last from the attempts the test kept.
+            n_first = max(len(run.first_attempt), 1)
+            for s_, (fv, fj, rv, rj) in sorted(run.first_attempt.items()):
+                sims = [_simulate(v, faces, obj) if simulate else None for v in (fv, rv)]
+                for column, v, j, sim, sec in (
+                        ("GF", fv, fj, sims[0], run.first_seconds - run.first_refine_seconds),
+                        ("GF + refinement", rv, rj, sims[1], run.first_seconds)):
+                    m = grasp_metrics(v, faces, parts, obj.vertices, obj.faces, object_solid=solid)
+                    cols[column].add(m, j, centre, sim)
+                    cols[column].seconds.append(sec / n_first)
+                    per_grasp.append({"object": obj.object_id, "seed": s_, "column": column,
+                                      "simulation_cm": sim, **m.as_dict()})
+            for grasp in res.grasps:
+                if grasp.metrics is None:
+                    continue
+                sim = _simulate(grasp.hand.vertices, faces, obj) if simulate else None
+                cols[HOLD_COLUMN].add(grasp.metrics, grasp.hand.joints, centre, sim)
+                cols[HOLD_COLUMN].seconds.append(total / n)
+                per_grasp.append({"object": obj.object_id, "seed": grasp.seed,
+                                  "column": HOLD_COLUMN, "simulation_cm": sim,
+                                  "hold_cm": grasp.hold_cm, "attempts": grasp.attempts,
+                                  **grasp.metrics.as_dict()})
+        for g, grasp in enumerate(res.grasps if not hold else []):
             before = grasp.metrics_before_refine
             after = grasp.metrics
             if before is None or after is None:
@@ -214,8 +245,8 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
         if progress is not None:
             progress(f"{obj.object_id}: {len(res.grasps)} grasps, {res.failed} failed, "
                      f"{res.timings['total']:.1f} s")
-    table = {c: cols[c].summary(seed) for c in COLUMNS}
-    return {"columns": list(COLUMNS), "rows": list(ROWS), "table": table,
+    table = {c: cols[c].summary(seed) for c in columns}
+    return {"columns": list(columns), "rows": list(ROWS), "table": table,
             "objects": len(objects), "samples_per_object": samples_per_object,
             "failed": failed,
             "timings": {k: float(np.mean(v)) for k, v in stage_times.items()},
@@ -288,7 +319,8 @@ def _cell(value: Any) -> str:
 
 
 def markdown_table(report: dict[str, Any], paper: bool = True) -> str:
-    """The report as a Markdown table (columns GT, Baseline, GF, GF + refinement)."""
+    """The report as a Markdown table (its columns: GT, Baseline, GF, GF + refinement, and
+    GF + refinement + hold test when the generator ran its hold test)."""
     cols = report["columns"]
     lines = ["| grasp synthesis | " + " | ".join(cols) + " |",
              "|---|" + "---|" * len(cols)]

@@ -10,7 +10,11 @@ Pipeline per call (all grasps of a call share the object stages):
 3. ``fit``: per-part Chamfer fit of the hand model, all grasps and initialisations batched.
 4. ``refine`` (optional): penetration + contact refinement against the cloud's SDF
    (:mod:`model.pipeline.refine`).
-5. ``metrics``: contact, penetration depth, intersection volume against the object mesh
+5. ``hold`` (optional, ``GeneratorConfig.hold_test``): the physics check of each grasp
+   against the surface reconstructed from the cloud (pybullet, the obman protocol of
+   :mod:`model.metrics.simulation`); a grasp the object slides out of is drawn again
+   (stages 2-4, a bounded number of times) and the attempt that held best is kept.
+6. ``metrics``: contact, penetration depth, intersection volume against the object mesh
    (the caller's, or the surface reconstructed from the cloud).
 
 Everything returned is in the caller's frame, metres.
@@ -18,6 +22,7 @@ Everything returned is in the caller's frame, metres.
 
 from __future__ import annotations
 
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -101,6 +106,20 @@ class GeneratorConfig:
     metrics : compute per-grasp metrics
     metrics_before_refine : also measure the fitted hand before refinement (evaluation's
         GF column; the service turns it off to halve the metrics' cost)
+    hold_test : the physics check after refinement: each grasp's hand is held fixed
+        against the object surface reconstructed from the cloud (the caller gives no
+        mesh to it: the refinement's cloud SDF, marching cubes, V-HACD) under gravity
+        ``hold_gravity`` (m/s², caller's frame), and the object's displacement is
+        simulated as in the evaluation (35 steps); see ``Grasp.hold_cm``
+    hold_attempts : draws per grasp at most (>= 1): a grasp that moves the object more
+        than ``hold_max_cm`` is drawn again with the attempt's seed (``seed`` then
+        ``seed + ATTEMPT_STRIDE * a``; bank: the ``a``-th next eligible candidate), and
+        the attempt with the smallest displacement is kept. Every attempt costs decode,
+        fit and refinement again, so a request costs at most this many times as much
+    hold_max_cm : displacement (cm) under which a grasp is taken as holding
+    hold_vhacd_resolution : V-HACD voxel budget of the reconstructed surface (the
+        evaluation uses 100,000 on true meshes; 20,000 took 0.6 s instead of 4.4 s on a
+        bowl's 15,000-face cloud surface)
     """
 
     resolution: int = 128
@@ -127,9 +146,16 @@ class GeneratorConfig:
     metrics_before_refine: bool = True
     part_queries: int | None = 8000
     object_sdf_points: int = 3000
+    hold_test: bool = False
+    hold_attempts: int = 3
+    hold_max_cm: float = 2.0
+    hold_gravity: tuple[float, float, float] = (0.0, 0.0, -9.8)
+    hold_vhacd_resolution: int = 20_000
 
 
 SAMPLERS = ("auto", "bank", "gaussian")
+ATTEMPT_STRIDE = 7_000_003
+"""Seed offset between a grasp's hold-test attempts (Gaussian draws: seed + stride * a)."""
 
 
 @dataclass
@@ -145,6 +171,21 @@ class _Decoded:
 
 
 @dataclass
+class _Candidate:
+    """One attempt of one grasp after decode, fit and (optional) refinement; object-centric
+    metres."""
+
+    decoded: _Decoded
+    params: Any  # HandParams batch of one (torch), refined if refinement ran
+    fit_error: float
+    fit_vertices: torch.Tensor  # (V, 3) the fit, before refinement
+    fit_joints: torch.Tensor  # (21, 3)
+    vertices: torch.Tensor  # (V, 3) the returned hand
+    joints: torch.Tensor  # (21, 3)
+    hold_cm: float | None = None
+
+
+@dataclass
 class RunOutput:
     """:meth:`Generator.run`: the result plus the fitted hands before refinement.
 
@@ -153,11 +194,20 @@ class RunOutput:
     result : GenerationResult
     fitted_vertices : (G, V, 3) metres, caller's frame (same order as ``result.grasps``)
     fitted_joints : (G, 21, 3) metres, caller's frame
+    first_attempt : with the hold test, each grasp's first attempt (what the call returns
+        without it): seed -> (fitted vertices (V, 3), fitted joints (21, 3), returned
+        vertices (V, 3), returned joints (21, 3)), caller's frame, metres, for the grasps
+        whose first draw decoded; ``first_seconds`` and ``first_refine_seconds`` time that
+        round (all of it, and its refinement). Empty without the hold test.
     """
 
     result: GenerationResult
     fitted_vertices: NDArray[np.float64]
     fitted_joints: NDArray[np.float64]
+    first_attempt: dict[int, tuple[NDArray, NDArray, NDArray, NDArray]] = field(
+        default_factory=dict)
+    first_seconds: float = 0.0
+    first_refine_seconds: float = 0.0
 
 
 class Generator:
@@ -180,6 +230,8 @@ class Generator:
         if self.config.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, "
                              f"got {self.config.sampler!r}")
+        if int(self.config.hold_attempts) < 1:
+            raise ValueError(f"hold_attempts must be >= 1, got {self.config.hold_attempts}")
         if self.config.sampler == "bank" and not getattr(self.net, "has_bank", False):
             raise ValueError("this checkpoint has no grasp bank (graspfield fit-prior --bank)")
         data_cfg = (self.metadata.get("config") or {}).get("data", {})
@@ -364,14 +416,15 @@ class Generator:
         return latents, ok
 
     @staticmethod
-    def _bank_pick(candidates: tuple[torch.Tensor, NDArray[np.int64]], seed: int
-                   ) -> torch.Tensor:
+    def _bank_pick(candidates: tuple[torch.Tensor, NDArray[np.int64]], seed: int,
+                   attempt: int = 0) -> torch.Tensor:
         """The eligible candidate of ``seed``, (1, latent_dim). The pick depends on the
         seed alone (a grasp stays reproducible alone), and any ``m`` consecutive seeds pick
         the ``m`` eligible candidates once each (:func:`_spread_pick`), so a request's
-        grasps repeat only when fewer qualify than grasps were asked for."""
+        grasps repeat only when fewer qualify than grasps were asked for. Hold-test
+        attempt ``a`` of the seed takes the candidate ``a`` places after it (mod ``m``)."""
         latents, ok = candidates
-        return latents[[int(ok[_spread_pick(len(ok), seed)])]]
+        return latents[[int(ok[(_spread_pick(len(ok), seed) + int(attempt)) % len(ok)])]]
 
     def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
                      mode: str | None = None) -> _Decoded:
@@ -405,6 +458,7 @@ class Generator:
     # ------------------------------------------------------------------ API
     def generate(self, object_points: ArrayLike, num_grasps: int = 8, seed: int = 0,
                  refine: bool = True, object_mesh: tuple[ArrayLike, ArrayLike] | None = None,
+                 hold_test: bool | None = None, gravity: ArrayLike | None = None,
                  ) -> GenerationResult:
         """Sample grasps for one object.
 
@@ -419,23 +473,38 @@ class Generator:
             Run the refinement; metrics are reported before and after.
         object_mesh : ((V, 3), (F, 3)), optional
             The object's mesh in the caller's frame (metres) for the metrics; without it
-            the metrics use the surface reconstructed from the cloud.
+            the metrics use the surface reconstructed from the cloud. The hold test never
+            uses it (it sees what the network sees: the cloud).
+        hold_test : bool, optional
+            Run the physics hold test (None: ``config.hold_test``).
+        gravity : (3,) float, optional
+            Direction of gravity for the hold test in the caller's frame (any length; None:
+            ``config.hold_gravity``); scaled to 9.8 m/s².
 
         Returns
         -------
         GenerationResult
             Grasps in the caller's frame; ``timings`` per stage in seconds.
         """
-        return self.run(object_points, num_grasps, seed, refine, object_mesh).result
+        return self.run(object_points, num_grasps, seed, refine, object_mesh, hold_test,
+                        gravity).result
 
     def run(self, object_points: ArrayLike, num_grasps: int = 8, seed: int = 0,
             refine: bool = True, object_mesh: tuple[ArrayLike, ArrayLike] | None = None,
+            hold_test: bool | None = None, gravity: ArrayLike | None = None,
             ) -> RunOutput:
         """:meth:`generate`, also returning the fitted hands before refinement (for eval)."""
         from model.pipeline.evaluation import grasp_metrics
 
         if num_grasps < 1:
             raise ValueError(f"num_grasps must be >= 1, got {num_grasps}")
+        cfg = self.config
+        hold = cfg.hold_test if hold_test is None else bool(hold_test)
+        hold_gravity = np.asarray(cfg.hold_gravity if gravity is None else gravity, np.float64)
+        norm = float(np.linalg.norm(hold_gravity)) if hold_gravity.shape == (3,) else 0.0
+        if not (np.isfinite(norm) and norm > 0.0):
+            raise ValueError(f"gravity must be a non-zero finite (3,) vector, got {gravity}")
+        hold_gravity = hold_gravity / norm * 9.8
         t0 = time.perf_counter()
         timings: dict[str, float] = {}
         centre, centred, enc = self.prepare_object(object_points, seed)
@@ -451,67 +520,81 @@ class Generator:
             sdf_cloud = random_subsample(centred, self.config.object_sdf_points, seed)[0]
         if getattr(self.net, "has_frame", False) and self.config.frame_tries > 1:
             obj_sdf = self.object_sdf(sdf_cloud, object_latent)  # also the refinement's
+        sdf_cache = [obj_sdf]
+
+        def cloud_sdf() -> CloudSDF:
+            if sdf_cache[0] is None:
+                sdf_cache[0] = self.object_sdf(sdf_cloud, object_latent)
+            return sdf_cache[0]
+
         with torch.no_grad():
-            if self.sampler == "bank":  # the candidates are the request's, picks per seed
-                bank = self._bank_candidates(code, centred, obj_sdf)
-                latents = torch.cat([self._bank_pick(bank, seed + k)
-                                     for k in range(num_grasps)])
-            else:
-                latents = torch.cat([self.draw_latent(code, centred, seed + k, obj_sdf)
-                                     for k in range(num_grasps)])
+            bank = (self._bank_candidates(code, centred, obj_sdf) if self.sampler == "bank"
+                    else None)  # the candidates are the request's, picks per seed
+
+            def draw(k: int, attempt: int) -> torch.Tensor:
+                if bank is not None:
+                    return self._bank_pick(bank, seed + k, attempt)
+                return self.draw_latent(code, centred, seed + k + ATTEMPT_STRIDE * attempt,
+                                        obj_sdf)
         timings["encode"] = time.perf_counter() - t0
 
-        t = time.perf_counter()
+        attempts = max(1, int(cfg.hold_attempts)) if hold else 1
         bounds = meshing_bounds(centred * GF_SCALE)
-        decoded, failed, queries = [], 0, 0
-        for k in range(num_grasps):
-            # Hand-frame fields: mesh only the box the frame puts the hand in.
-            d = self.decode_grasp(latents[k], hand_frame_bounds(self.net, latents[k], bounds),
-                                  seed + k)
-            queries += d.num_queries + d.part_queries
-            parts_seen = len(np.unique(d.parts))
-            if len(d.vertices_m) < MIN_HAND_VERTICES or parts_seen < 1:
-                failed += 1
-                continue
-            decoded.append(d)
-        timings["decode_mesh"] = time.perf_counter() - t
-        timings["num_queries"] = float(queries)
+        best: dict[int, _Candidate] = {}
+        first: dict[int, Any] = {}
+        first_seconds = first_refine = 0.0
+        tries = dict.fromkeys(range(num_grasps), 0)
+        pending = list(range(num_grasps))
+        faces = np.asarray(self.hand.faces)
+        with tempfile.TemporaryDirectory(prefix="gf-hold-") as tmp:
+            world: Any = None
+            try:
+                for attempt in range(attempts):
+                    if not pending:
+                        break
+                    with torch.no_grad():
+                        latents = torch.cat([draw(k, attempt) for k in pending])
+                    cands = self._decode_fit_refine(latents, [seed + k for k in pending],
+                                                    bounds, refine, cloud_sdf, timings)
+                    if attempt == 0 and attempts > 1:
+                        first_seconds = time.perf_counter() - t0
+                        first_refine = timings.get("refine", 0.0)
+                        first = {seed + k: tuple(x.numpy().astype(np.float64) + centre for x in (
+                            c.fit_vertices, c.fit_joints, c.vertices, c.joints))
+                            for k, c in zip(pending, cands, strict=True) if c is not None}
+                    if hold and world is None and any(c is not None for c in cands):
+                        world = self._hold_world(cloud_sdf(), tmp, hold_gravity, timings)
+                    t = time.perf_counter()
+                    retry = []
+                    for k, cand in zip(pending, cands, strict=True):
+                        tries[k] += 1
+                        if cand is not None and world is not None:
+                            cand.hold_cm = float(world.displacement(
+                                cand.vertices.numpy().astype(np.float64), faces).displacement_cm)
+                        old = best.get(k)
+                        if cand is not None and (old is None or _hold_key(cand) < _hold_key(old)):
+                            best[k] = cand
+                        held = best.get(k)
+                        if held is None or (world is not None and held.hold_cm is not None
+                                            and held.hold_cm > cfg.hold_max_cm):
+                            retry.append(k)
+                    if world is not None:
+                        timings["hold"] = timings.get("hold", 0.0) + time.perf_counter() - t
+                    pending = retry
+            finally:
+                if world is not None:
+                    world.close()
+        timings["attempts"] = float(sum(tries.values()))
+        failed = num_grasps - len(best)
 
         grasps: list[Grasp] = []
+        chosen = [best[k] for k in sorted(best)]
         unrefined = np.zeros((0, self.hand.num_vertices, 3))
         unrefined_joints = np.zeros((0, 21, 3))
-        if decoded:
-            t = time.perf_counter()
-            # One batched fit for every grasp (the step cost is mostly per-op overhead, so
-            # 4 grasps cost ~1.5x one), each grasp with its own seed for its point subset
-            # and initialisations. Alone, a grasp starts from the same state; the batch
-            # pads the per-part targets to the widest grasp, which changes float rounding
-            # only (measured: fitted vertices within 1 mm of the grasp fitted alone).
-            # Hand-frame fields know the wrist frame: start there, with fewer restarts.
-            framed = all(d.frame is not None for d in decoded)
-            fits = fit_hand(self.hand, [d.vertices_m for d in decoded],
-                            [d.parts for d in decoded],
-                            self.config.frame_fit if framed else self.config.fit,
-                            seed=[d.seed for d in decoded],
-                            frames=[d.frame for d in decoded] if framed else None)
-            timings["fit"] = time.perf_counter() - t
-            fit_vertices = fits.vertices
-            fit_errors = [float(e) for e in fits.fit_error_m]
-            params_list = [fits.params.select(torch.tensor([i])) for i in range(len(decoded))]
-            vertices = fit_vertices
-            joints = fits.joints
-            unrefined = fit_vertices.numpy().astype(np.float64) + centre
-            unrefined_joints = joints.numpy().astype(np.float64) + centre
-            if refine:
-                t = time.perf_counter()
-                obj_sdf = obj_sdf or self.object_sdf(sdf_cloud, object_latent)
-                refined = refine_hands(self.hand, fits.params, obj_sdf, self.config.refine)[0]
-                params_list = [refined.select(torch.tensor([i])) for i in range(len(decoded))]
-                with torch.no_grad():
-                    out = self.hand(refined.global_orient, refined.hand_pose, refined.betas,
-                                    refined.transl)
-                vertices, joints = out.vertices, out.joints
-                timings["refine"] = time.perf_counter() - t
+        if chosen:
+            unrefined = np.stack([c.fit_vertices.numpy() for c in chosen]).astype(np.float64) + centre
+            unrefined_joints = (np.stack([c.fit_joints.numpy() for c in chosen]).astype(np.float64)
+                                + centre)
             t = time.perf_counter()
             solid = None
             if self.config.metrics:
@@ -519,12 +602,11 @@ class Generator:
                     obj_v = np.asarray(object_mesh[0], np.float64) - centre
                     obj_f = np.asarray(object_mesh[1], np.int64)
                 else:
-                    obj_sdf = obj_sdf or self.object_sdf(sdf_cloud, object_latent)
-                    obj_v, obj_f = obj_sdf.surface_mesh()
+                    obj_v, obj_f = cloud_sdf().surface_mesh()
                 if len(obj_f):
                     solid = Solid(obj_v, obj_f)  # one AABB tree for every grasp's metrics
-            for i, d in enumerate(decoded):
-                hand_v = vertices[i].numpy().astype(np.float64)
+            for k, c in zip(sorted(best), chosen, strict=True):
+                hand_v = c.vertices.numpy().astype(np.float64)
                 metrics = before = None
                 if solid is not None:
                     metrics = grasp_metrics(hand_v, self.hand.faces, self.hand.vertex_parts,
@@ -532,11 +614,14 @@ class Generator:
                     if not refine:
                         before = metrics
                     elif self.config.metrics_before_refine:
-                        before = grasp_metrics(fit_vertices[i].numpy(), self.hand.faces,
+                        before = grasp_metrics(c.fit_vertices.numpy(), self.hand.faces,
                                                self.hand.vertex_parts, obj_v, obj_f,
                                                object_solid=solid)
-                grasps.append(self._to_caller(d, params_list[i], hand_v, joints[i].numpy(),
-                                              fit_errors[i], centre, metrics, before))
+                grasp = self._to_caller(c.decoded, c.params, hand_v, c.joints.numpy(),
+                                        c.fit_error, centre, metrics, before)
+                grasp.hold_cm = c.hold_cm
+                grasp.attempts = tries[k]
+                grasps.append(grasp)
             timings["metrics"] = time.perf_counter() - t
         timings["total"] = time.perf_counter() - t0
         info = self.info
@@ -545,7 +630,76 @@ class Generator:
                                          "task": "grasp_synthesis",
                                          "hand_model": self.hand.name},
                                   object_centre=centre, failed=failed)
-        return RunOutput(result, unrefined, unrefined_joints)
+        return RunOutput(result, unrefined, unrefined_joints, first, first_seconds, first_refine)
+
+    def _decode_fit_refine(self, latents: torch.Tensor, seeds: list[int],
+                           bounds: tuple[NDArray, NDArray], refine: bool,
+                           cloud_sdf: Any, timings: dict[str, float]
+                           ) -> list[_Candidate | None]:
+        """Stages 2-4 for a batch of latents (one per seed); None where no hand surface
+        was decoded. Adds each stage's seconds to ``timings``."""
+        t = time.perf_counter()
+        out: list[_Candidate | None] = [None] * len(seeds)
+        decoded: list[_Decoded] = []
+        index: list[int] = []
+        queries = 0
+        for j, s in enumerate(seeds):
+            # Hand-frame fields: mesh only the box the frame puts the hand in.
+            d = self.decode_grasp(latents[j], hand_frame_bounds(self.net, latents[j], bounds), s)
+            queries += d.num_queries + d.part_queries
+            if len(d.vertices_m) < MIN_HAND_VERTICES or len(np.unique(d.parts)) < 1:
+                continue
+            decoded.append(d)
+            index.append(j)
+        _add(timings, "decode_mesh", time.perf_counter() - t)
+        _add(timings, "num_queries", float(queries))
+        if not decoded:
+            return out
+        t = time.perf_counter()
+        # One batched fit for every grasp (the step cost is mostly per-op overhead, so
+        # 4 grasps cost ~1.5x one), each grasp with its own seed for its point subset
+        # and initialisations. Alone, a grasp starts from the same state; the batch
+        # pads the per-part targets to the widest grasp, which changes float rounding
+        # only (measured: fitted vertices within 1 mm of the grasp fitted alone).
+        # Hand-frame fields know the wrist frame: start there, with fewer restarts.
+        framed = all(d.frame is not None for d in decoded)
+        fits = fit_hand(self.hand, [d.vertices_m for d in decoded], [d.parts for d in decoded],
+                        self.config.frame_fit if framed else self.config.fit,
+                        seed=[d.seed for d in decoded],
+                        frames=[d.frame for d in decoded] if framed else None)
+        _add(timings, "fit", time.perf_counter() - t)
+        params, vertices, joints = fits.params, fits.vertices, fits.joints
+        if refine:
+            t = time.perf_counter()
+            params = refine_hands(self.hand, fits.params, cloud_sdf(), self.config.refine)[0]
+            with torch.no_grad():
+                hand_out = self.hand(params.global_orient, params.hand_pose, params.betas,
+                                     params.transl)
+            vertices, joints = hand_out.vertices, hand_out.joints
+            _add(timings, "refine", time.perf_counter() - t)
+        for n, j in enumerate(index):
+            out[j] = _Candidate(decoded[n], params.select(torch.tensor([n])),
+                                float(fits.fit_error_m[n]), fits.vertices[n].detach(),
+                                fits.joints[n].detach(), vertices[n].detach(),
+                                joints[n].detach())
+        return out
+
+    def _hold_world(self, cloud_sdf: CloudSDF, cache_dir: str, gravity: NDArray[np.float64],
+                    timings: dict[str, float]) -> Any:
+        """The hold test's pybullet world: the cloud's reconstructed surface, decomposed
+        into ``cache_dir`` (the call's own temporary directory); None without a surface."""
+        from model.metrics.simulation import ObjectSimulation, VhacdParams
+
+        t = time.perf_counter()
+        verts, faces = cloud_sdf.surface_mesh()
+        world = None
+        if len(faces):
+            world = ObjectSimulation(
+                verts.astype(np.float64), faces, gravity=tuple(float(g) for g in gravity),
+                cache_dir=cache_dir,
+                vhacd_params=VhacdParams(resolution=int(self.config.hold_vhacd_resolution)))
+        _add(timings, "hold", time.perf_counter() - t)
+        return world
 
     def _to_caller(self, d: _Decoded, params: Any, hand_v: NDArray, joints: NDArray,
                    fit_error: float, centre: NDArray, metrics: Any, before: Any) -> Grasp:
@@ -559,6 +713,15 @@ class Generator:
         return Grasp(seed=d.seed, gf_hand_vertices=d.vertices_m.astype(np.float64) + centre,
                      gf_hand_faces=d.faces, gf_hand_parts=d.parts, hand=hand, metrics=metrics,
                      metrics_before_refine=before)
+
+
+def _add(timings: dict[str, float], key: str, value: float) -> None:
+    timings[key] = timings.get(key, 0.0) + value
+
+
+def _hold_key(cand: _Candidate) -> float:
+    """Order of attempts: smaller hold-test displacement first (untested: +inf)."""
+    return np.inf if cand.hold_cm is None else cand.hold_cm
 
 
 def _spread_pick(count: int, seed: int) -> int:

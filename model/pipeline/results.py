@@ -90,6 +90,10 @@ class Grasp:
     gf_hand_parts : (V_gf,) int part label per GF-mesh vertex (0 palm .. 5 little)
     hand : the fitted (and, if requested, refined) hand model
     metrics : metrics of ``hand`` against the object; ``metrics_before_refine`` of the fit
+    hold_cm : the hold test's simulated object displacement (cm) against the surface
+        reconstructed from the cloud, or None when the test did not run
+        (``GeneratorConfig.hold_test``)
+    attempts : draws this grasp took (> 1 when earlier attempts failed the hold test)
     """
 
     seed: int
@@ -99,6 +103,8 @@ class Grasp:
     hand: FittedHand
     metrics: GraspMetrics | None = None
     metrics_before_refine: GraspMetrics | None = None
+    hold_cm: float | None = None
+    attempts: int = 1
 
 
 @dataclass
@@ -109,7 +115,8 @@ class GenerationResult:
     ----------
     grasps : one entry per requested grasp (a failed decode is dropped and counted)
     timings : stage name -> seconds (``encode``, ``decode_mesh``, ``fit``, ``refine``,
-        ``metrics``, ``total``)
+        ``hold``, ``metrics``, ``total``; the decode, fit and refine times add up every
+        hold-test attempt), plus ``num_queries`` and ``attempts`` (draws in all)
     model : name, version and hand model of the checkpoint used
     object_centre : (3,) metres, the centre the object was moved from (caller frame)
     failed : number of draws that produced no usable hand surface

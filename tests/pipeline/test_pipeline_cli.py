@@ -53,13 +53,15 @@ def test_eval_split_table(tiny_checkpoint: Path, tiny_baseline: Path, tiny_datas
                               "--no-simulate", "--resolution", "48"])
     assert res.exit_code == 0, res.output
     report = json.loads((out / "eval.json").read_text())
-    assert report["columns"] == ["GT", "Baseline", "GF", "GF + refinement"]
+    assert report["columns"] == ["GT", "Baseline", "GF", "GF + refinement",
+                                 "GF + refinement + hold test"]
     assert report["table"]["GT"]["count"] == 2
     assert report["table"]["Baseline"]["count"] == 2
     gt = report["table"]["GT"]
     assert 0.0 <= gt["contact ratio %"] <= 100.0 and gt["intersection volume cm3"] >= 0.0
     md = (out / "eval.md").read_text()
-    assert md.startswith("| grasp synthesis | GT | Baseline | GF | GF + refinement |")
+    assert md.startswith("| grasp synthesis | GT | Baseline | GF | GF + refinement | "
+                         "GF + refinement + hold test |")
     for row in ("contact ratio %", "intersection volume cm3", "intersection depth cm",
                 "simulation displacement cm", "diversity entropy", "time per grasp s"):
         assert f"| {row} |" in md

@@ -132,3 +132,54 @@ def test_refinement_sdf_cloud_is_bounded(analytic_net: torch.nn.Module,
     # Same seed, same subset: the same grasp again.
     again = gen.generate(big, num_grasps=1, seed=2, refine=True)
     np.testing.assert_array_equal(res.grasps[0].hand.vertices, again.grasps[0].hand.vertices)
+
+
+def test_hold_test_redraws_grasps_that_drop_the_object(analytic_net: torch.nn.Module,
+                                                       object_cloud: np.ndarray) -> None:
+    # The analytic scene's hand lies over the sphere, palm down (-z). Under gravity -z the
+    # sphere falls away from the first attempts, so each grasp is drawn again; under
+    # gravity +z the sphere is pressed into the palm and the first attempt holds.
+    results = {}
+    for name, gravity in (("down", (0.0, 0.0, -9.8)), ("up", (0.0, 0.0, 9.8))):
+        cfg = GeneratorConfig(bf16=False, resolution=96, hold_test=True, hold_attempts=2,
+                              hold_gravity=gravity)
+        gen = Generator(analytic_net, {"config": {"data": {"object_points": 128}}}, config=cfg)
+        results[name] = gen.run(object_cloud, num_grasps=2, seed=5, refine=True,
+                                object_mesh=sphere_mesh())
+    down, up = results["down"].result, results["up"].result
+    assert [g.attempts for g in down.grasps] == [2, 2]
+    assert down.timings["attempts"] == 4.0 and down.timings["hold"] > 0.0
+    assert [g.attempts for g in up.grasps] == [1, 1]
+    assert all(g.hold_cm < 2.0 for g in up.grasps)
+    # the first attempts are reported for the evaluation's columns: both grasps, both times
+    first = results["down"].first_attempt
+    assert sorted(first) == [5, 6]
+    fv, fj, rv, rj = first[5]
+    assert fv.shape == rv.shape == (analytic_net.hand_vertices.shape[0], 3)
+    assert fj.shape == rj.shape == (21, 3)
+    # where a second attempt was kept, the returned hand is not the first attempt's
+    assert any(not np.allclose(first[g.seed][2], g.hand.vertices) for g in down.grasps)
+
+
+def test_hold_test_off_by_default_and_validated(analytic_net: torch.nn.Module,
+                                                result: GenerationResult) -> None:
+    assert all(g.hold_cm is None and g.attempts == 1 for g in result.grasps)
+    assert "hold" not in result.timings
+    with pytest.raises(ValueError, match="hold_attempts"):
+        Generator(analytic_net, {}, config=GeneratorConfig(hold_test=True, hold_attempts=0))
+
+
+def test_evaluation_reports_first_attempts_and_the_hold_column(
+        analytic_net: torch.nn.Module) -> None:
+    from model.pipeline.evaluation import HOLD_COLUMN, EvalObject, evaluate_grasp_synthesis
+
+    cfg = GeneratorConfig(bf16=False, resolution=96, hold_test=True, hold_attempts=2)
+    gen = Generator(analytic_net, {"config": {"data": {"object_points": 128}}}, config=cfg)
+    v, f = sphere_mesh()
+    report = evaluate_grasp_synthesis(gen, [EvalObject("sphere", v, f.astype(np.int64), [])],
+                                      samples_per_object=2, simulate=False)
+    assert report["columns"] == ["GT", "Baseline", "GF", "GF + refinement", HOLD_COLUMN]
+    for column in ("GF", "GF + refinement", HOLD_COLUMN):
+        assert report["table"][column]["count"] == 2
+    kept = [g for g in report["grasps"] if g["column"] == HOLD_COLUMN]
+    assert all(g["attempts"] == 2 and g["hold_cm"] is not None for g in kept)

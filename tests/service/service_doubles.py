@@ -61,10 +61,13 @@ class HandPlacingDouble:
 
     def generate(self, object_points: np.ndarray, num_grasps: int, seed: int,
                  refine: bool = True,
-                 object_mesh: tuple[np.ndarray, np.ndarray] | None = None) -> GenerationResult:
+                 object_mesh: tuple[np.ndarray, np.ndarray] | None = None,
+                 hold_test: bool | None = None,
+                 gravity: tuple[float, float, float] | None = None) -> GenerationResult:
         start = time.perf_counter()
         call: dict[str, Any] = {
             "n": len(object_points), "num_grasps": num_grasps, "seed": seed, "refine": refine,
+            "hold_test": hold_test, "gravity": gravity,
             "thread": threading.current_thread().name, "torch_threads": torch.get_num_threads(),
             "points": np.array(object_points), "start": start,
             "object_mesh": object_mesh}

@@ -47,6 +47,9 @@ def evaluate(
     sampler: Annotated[str, typer.Option(
         help="Grasp sampling: auto (the checkpoint's grasp bank if it has one), bank, "
              "gaussian.")] = "auto",
+    hold: Annotated[bool, typer.Option(
+        help="Run the generator's physics hold test and add its column (GF + refinement + "
+             "hold test); the GF columns then hold each grasp's first attempt.")] = True,
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="GeneratorConfig override FIELD=VALUE or refine.FIELD=VALUE (YAML "
                       "value), e.g. --set refine.grip_depth_m=0.002; repeatable.")] = None,
@@ -84,8 +87,8 @@ def evaluate(
         objs = folder_objects(objects, max_objects)  # type: ignore[arg-type]
     if not objs:
         raise typer.BadParameter("no objects to evaluate")
-    gen_config = _generator_config(GeneratorConfig(resolution=resolution, sampler=sampler),
-                                   set_ or [])
+    gen_config = _generator_config(GeneratorConfig(resolution=resolution, sampler=sampler,
+                                                   hold_test=hold), set_ or [])
     try:
         gen = Generator.from_checkpoint(checkpoint[0] if checkpoint else default_checkpoint(),
                                         config=gen_config)

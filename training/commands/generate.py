@@ -116,6 +116,9 @@ def generate(
     threads: Annotated[int, typer.Option(help="torch threads.")] = 1,
     sampler: Annotated[str, typer.Option(
         help="auto (the checkpoint's grasp bank if it has one), bank or gaussian.")] = "auto",
+    hold: Annotated[bool, typer.Option(
+        help="Physics hold test (gravity -z in the file's frame): grasps the object falls "
+             "out of are drawn again, at most 3 draws each.")] = True,
 ) -> None:
     """Generate grasps for OBJECT_FILE; writes meshes, parameters (JSON) and a PNG preview."""
     import torch
@@ -126,8 +129,8 @@ def generate(
     torch.set_num_threads(threads)
     path = checkpoint or default_checkpoint()
     try:
-        gen = Generator.from_checkpoint(path, config=GeneratorConfig(resolution=resolution,
-                                                                     sampler=sampler))
+        gen = Generator.from_checkpoint(path, config=GeneratorConfig(
+            resolution=resolution, sampler=sampler, hold_test=hold))
     except ValueError as exc:  # unknown sampler, or "bank" without one
         raise typer.BadParameter(f"{path}: {exc}") from exc
     points, object_mesh = load_object(object_file, units, seed)
@@ -148,7 +151,8 @@ def generate(
                         "joints": np.asarray(grasp.hand.joints).tolist(),
                         "fit_error_m": grasp.hand.fit_error_m,
                         "metrics": _metrics(grasp.metrics),
-                        "metrics_before_refine": _metrics(grasp.metrics_before_refine)})
+                        "metrics_before_refine": _metrics(grasp.metrics_before_refine),
+                        "hold_cm": grasp.hold_cm, "attempts": grasp.attempts})
     if len(scene.geometry):
         scene.export(out / "scene.glb")
     (out / "grasps.json").write_text(json.dumps({

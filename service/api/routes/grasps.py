@@ -233,7 +233,8 @@ def _generate(job: GraspJob, obj: ObjectInput, params: GraspParams, seed: int,
         # The real surface makes the metrics exact (else they use the cloud's surface).
         object_mesh = (to_metres(obj.mesh_vertices, params.units), obj.mesh_faces)
     result = model.generator.generate(points_m, num_grasps=params.num_grasps, seed=seed,
-                                      refine=params.refine, object_mesh=object_mesh)
+                                      refine=params.refine, object_mesh=object_mesh,
+                                      hold_test=params.hold_test, gravity=params.gravity)
     raise_if_cancelled()
     timings = {"read": job.read_s, "queue": job.queue_s, "decode": decode_s,
                "validate": validate_s}
