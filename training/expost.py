@@ -91,8 +91,10 @@ def fit_grasp_bank(net: Any, data: Path, neighbours: int = 16, max_grasps: int |
     the hands they decode touch with ~2 fingers, posterior means with ~3). The bank keeps
     the training grasps themselves, each as its posterior mean, its wrist frame about the
     centroid of its object's cloud, its object's shape descriptor and principal axes
-    (:mod:`model.geometry.shape`) and its hand (every ``vertex_stride``-th vertex of the
-    hand model, in the wrist frame, part-labelled). The Generator
+    (:mod:`model.geometry.shape`), its hand (every ``vertex_stride``-th vertex of the
+    hand model, in the wrist frame, part-labelled) and the hand's finger pose and shape
+    (55 floats, from which the Generator rebuilds the whole hand for its physics
+    pre-screen). The Generator
     (:meth:`model.pipeline.generator.Generator.draw_latent`) finds the ``neighbours``
     grasps of the objects most like the caller's by descriptor, rotates each into the
     caller's cloud by the principal axes, screens it with its own hand against the cloud
@@ -126,7 +128,7 @@ def fit_grasp_bank(net: Any, data: Path, neighbours: int = 16, max_grasps: int |
                            max_grasps=max_grasps)
     keys = ("global_orient", "hand_pose", "betas", "transl")
     out: dict[str, list[torch.Tensor]] = {k: [] for k in ("z", "frame", "shape", "axes",
-                                                          "hand")}
+                                                          "hand", "pose")}
     shards: dict[int, Any] = {}
     bar = tqdm(total=len(ds), desc="grasp bank", unit="grasp", disable=not progress)
     start = 0
@@ -142,6 +144,7 @@ def fit_grasp_bank(net: Any, data: Path, neighbours: int = 16, max_grasps: int |
                 shards = {s: read_shard(ds.paths[s], keys)}
             params = [torch.tensor(np.asarray(shards[s][k][g], np.float32))[None] for k in keys]
             verts = hand(*params).vertices[0, ids] * GF_SCALE
+            out["pose"].append(torch.cat([params[1][0], params[2][0]]))
             out["hand"].append(to_hand_frame(verts[None], rot[b][None], wrist[b][None])[0])
             out["frame"].append(frame_vector(rot[b][None], (wrist[b] - centre_gf)[None])[0])
             out["shape"].append(torch.as_tensor(desc, dtype=torch.float32))
@@ -152,7 +155,8 @@ def fit_grasp_bank(net: Any, data: Path, neighbours: int = 16, max_grasps: int |
     bar.close()
     parts = torch.as_tensor(hand.vertex_parts, dtype=torch.int64)[ids]
     net.set_bank(torch.cat(out["z"]), torch.stack(out["frame"]), torch.stack(out["shape"]),
-                 torch.stack(out["axes"]), torch.stack(out["hand"]).float(), parts, neighbours)
+                 torch.stack(out["axes"]), torch.stack(out["hand"]).float(), parts, neighbours,
+                 hand_pose=torch.stack(out["pose"]))
     return {"bank_size": float(start), "neighbours": float(neighbours),
             "vertex_stride": float(vertex_stride)}
 

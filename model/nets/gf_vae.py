@@ -21,7 +21,7 @@ from model.nets.pointnet import HandEncoder, ResnetPointnet
 
 Frame = tuple[torch.Tensor, torch.Tensor]
 BANK_KEYS = ("bank_z", "bank_frame", "bank_shape", "bank_axes", "bank_hand", "bank_hand_parts",
-             "bank_k")
+             "bank_k", "bank_hand_pose")
 
 
 class GraspingFieldVAE(nn.Module):
@@ -93,6 +93,10 @@ class GraspingFieldVAE(nn.Module):
             self.register_buffer("bank_hand", torch.zeros(0, 0, 3))
             self.register_buffer("bank_hand_parts", torch.zeros(0, dtype=torch.int64))
             self.register_buffer("bank_k", torch.zeros((), dtype=torch.int64))
+            # Optional: each bank grasp's finger pose and shape, (K, 45 + 10) (the hand in
+            # its wrist frame is the hand model at zero global orientation minus its wrist
+            # joint), for the Generator's physics pre-screen of whole stored hands.
+            self.register_buffer("bank_hand_pose", torch.zeros(0, 55))
         fp = dict(frame_prior or {})
         self.frame_prior = FramePrior(object_dim, int(fp.get("latent_dim", 16)),
                                       int(fp.get("hidden", 256))) if self.has_frame else None
@@ -130,7 +134,7 @@ class GraspingFieldVAE(nn.Module):
 
     def set_bank(self, z: torch.Tensor, frames: torch.Tensor, shapes: torch.Tensor,
                  axes: torch.Tensor, hands: torch.Tensor, hand_parts: torch.Tensor,
-                 neighbours: int) -> None:
+                 neighbours: int, hand_pose: torch.Tensor | None = None) -> None:
         """Install a grasp bank (see ``training.expost.fit_grasp_bank``).
 
         Parameters
@@ -145,6 +149,9 @@ class GraspingFieldVAE(nn.Module):
         hand_parts : (P,) int64 part labels of those vertices (0 palm, 1 thumb ... 5 little)
         neighbours : int
             Bank grasps of the most similar objects that a draw screens (>= 1).
+        hand_pose : (K, 55) float, optional
+            Their hands' ``[hand_pose (45), betas (10)]`` (whole stored hands for the
+            Generator's physics pre-screen); omitted: none stored.
         """
         if not self.has_frame:
             raise ValueError("a grasp bank is for hand-frame grasping fields")
@@ -159,6 +166,10 @@ class GraspingFieldVAE(nn.Module):
                              "fit this network")
         if neighbours < 1:
             raise ValueError(f"neighbours must be >= 1, got {neighbours}")
+        if hand_pose is not None and hand_pose.shape != (k, 55):
+            raise ValueError(f"bank hand_pose must be ({k}, 55), got {tuple(hand_pose.shape)}")
+        self.bank_hand_pose = (torch.zeros(0, 55) if hand_pose is None
+                               else hand_pose.detach().float().cpu().clone())
         # Latents and hands in float16 (half the checkpoint bytes; read back as float32).
         self.bank_z = z.detach().cpu().half().clone()
         self.bank_frame = frames.detach().float().cpu().clone()

@@ -3,8 +3,8 @@
 Columns: ``GT`` (the dataset's synthesised grasps), ``Baseline`` (the parameter-regressing
 VAE), ``GF`` (field → mesh → fit, the paper's pipeline), ``GF + refinement`` and, when the
 generator runs its hold test (``GeneratorConfig.hold_test``), ``GF + refinement + hold
-test``: the same grasps' first attempts fill the two GF columns (what the generator returns
-without the test), the attempts the test kept fill the last. Rows:
+test``: the generator runs twice per object, the GF columns without the test, the last
+column with it (same seeds). Rows:
 contact ratio (%), intersection volume (cm³, 0.5 cm voxels), intersection depth (cm),
 simulation displacement mean ± std (cm, gravity −z), diversity (k-means entropy and
 cluster size on object-frame keypoints) and time per grasp (s). All metrics are measured
@@ -195,7 +195,7 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
                 m = grasp_metrics(hv, faces, parts, obj.vertices, obj.faces, object_solid=solid)
                 cols["Baseline"].add(m, hj, centre, _simulate(hv, faces, obj) if simulate else None)
         run = generator.run(cloud, samples_per_object, obj_seed, refine=True,
-                            object_mesh=(obj.vertices, obj.faces))
+                            object_mesh=(obj.vertices, obj.faces), hold_test=False)
         res = run.result
         failed += res.failed
         for stage, value in res.timings.items():
@@ -204,30 +204,22 @@ def evaluate_grasp_synthesis(generator: Any, objects: Sequence[EvalObject],
         total = res.timings["total"] - res.timings.get("metrics", 0.0)
         without_refine = total - res.timings.get("refine", 0.0)
         if hold:
-            # The two GF columns from each grasp's first attempt (what the generator
-            # returns without the test); the last from the attempts the test kept.
-            n_first = max(len(run.first_attempt), 1)
-            for s_, (fv, fj, rv, rj) in sorted(run.first_attempt.items()):
-                sims = [_simulate(v, faces, obj) if simulate else None for v in (fv, rv)]
-                for column, v, j, sim, sec in (
-                        ("GF", fv, fj, sims[0], run.first_seconds - run.first_refine_seconds),
-                        ("GF + refinement", rv, rj, sims[1], run.first_seconds)):
-                    m = grasp_metrics(v, faces, parts, obj.vertices, obj.faces, object_solid=solid)
-                    cols[column].add(m, j, centre, sim)
-                    cols[column].seconds.append(sec / n_first)
-                    per_grasp.append({"object": obj.object_id, "seed": s_, "column": column,
-                                      "simulation_cm": sim, **m.as_dict()})
-            for grasp in res.grasps:
+            held = generator.run(cloud, samples_per_object, obj_seed, refine=True,
+                                 object_mesh=(obj.vertices, obj.faces), hold_test=True).result
+            for stage, value in held.timings.items():
+                stage_times.setdefault(f"hold test: {stage}", []).append(value)
+            held_total = held.timings["total"] - held.timings.get("metrics", 0.0)
+            for grasp in held.grasps:
                 if grasp.metrics is None:
                     continue
                 sim = _simulate(grasp.hand.vertices, faces, obj) if simulate else None
                 cols[HOLD_COLUMN].add(grasp.metrics, grasp.hand.joints, centre, sim)
-                cols[HOLD_COLUMN].seconds.append(total / n)
+                cols[HOLD_COLUMN].seconds.append(held_total / max(len(held.grasps), 1))
                 per_grasp.append({"object": obj.object_id, "seed": grasp.seed,
                                   "column": HOLD_COLUMN, "simulation_cm": sim,
                                   "hold_cm": grasp.hold_cm, "attempts": grasp.attempts,
                                   **grasp.metrics.as_dict()})
-        for g, grasp in enumerate(res.grasps if not hold else []):
+        for g, grasp in enumerate(res.grasps):
             before = grasp.metrics_before_refine
             after = grasp.metrics
             if before is None or after is None:

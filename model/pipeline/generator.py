@@ -26,7 +26,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -117,6 +117,20 @@ class GeneratorConfig:
         the attempt with the smallest displacement is kept. Every attempt costs decode,
         fit and refinement again, so a request costs at most this many times as much
     hold_max_cm : displacement (cm) under which a grasp is taken as holding
+    hold_shifts, hold_shift_m : the test's score is the mean displacement over the hand as
+        placed and ``hold_shifts`` copies shifted by ``hold_shift_m`` (0, 2 or 4: ± one or
+        both horizontal axes, perpendicular to gravity): the reconstructed surface is a few
+        millimetres off the true one, and a grasp that holds only at one exact placement
+        often does not hold the real object. A draw whose unshifted hand already drops
+        the object (> 4x ``hold_max_cm``) skips the shifted copies. On the val split (20
+        objects x 5 grasps, 3 draws, the same draws scored each way): true-mesh
+        displacement 1.76-1.98 cm with the unshifted hand alone, 1.53-1.63 cm with 4
+        shifts of 1.5 mm
+    hold_prescreen : with a grasp bank that stores whole hands (``graspfield fit-prior
+        --bank-vertex-stride 1``), each draw first simulates the stored hands of up to this
+        many eligible candidates (unshifted, no decoding) and decodes the first that holds
+        (see ``_bank_prescreened``); 0 or 1 turns it off. Needs a bank with hand poses
+        (``graspfield fit-prior --bank`` from session 10 on)
     hold_vhacd_resolution : V-HACD voxel budget of the reconstructed surface (the
         evaluation uses 100,000 on true meshes; 20,000 took 0.6 s instead of 4.4 s on a
         bowl's 15,000-face cloud surface)
@@ -149,6 +163,9 @@ class GeneratorConfig:
     hold_test: bool = False
     hold_attempts: int = 3
     hold_max_cm: float = 2.0
+    hold_shifts: int = 4
+    hold_shift_m: float = 0.0015
+    hold_prescreen: int = 8
     hold_gravity: tuple[float, float, float] = (0.0, 0.0, -9.8)
     hold_vhacd_resolution: int = 20_000
 
@@ -168,6 +185,12 @@ class _Decoded:
     part_queries: int  # part-head queries at the mesh vertices
     mesh_seconds: float
     frame: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # R, wrist (m)
+
+
+class _BankCandidates(NamedTuple):
+    latents: torch.Tensor  # (C, latent_dim)
+    eligible: NDArray[np.int64]  # (M,) rows the draws pick from
+    hands_m: NDArray[np.float64] | None  # (C, P, 3) stored hands placed in the cloud
 
 
 @dataclass
@@ -194,20 +217,11 @@ class RunOutput:
     result : GenerationResult
     fitted_vertices : (G, V, 3) metres, caller's frame (same order as ``result.grasps``)
     fitted_joints : (G, 21, 3) metres, caller's frame
-    first_attempt : with the hold test, each grasp's first attempt (what the call returns
-        without it): seed -> (fitted vertices (V, 3), fitted joints (21, 3), returned
-        vertices (V, 3), returned joints (21, 3)), caller's frame, metres, for the grasps
-        whose first draw decoded; ``first_seconds`` and ``first_refine_seconds`` time that
-        round (all of it, and its refinement). Empty without the hold test.
     """
 
     result: GenerationResult
     fitted_vertices: NDArray[np.float64]
     fitted_joints: NDArray[np.float64]
-    first_attempt: dict[int, tuple[NDArray, NDArray, NDArray, NDArray]] = field(
-        default_factory=dict)
-    first_seconds: float = 0.0
-    first_refine_seconds: float = 0.0
 
 
 class Generator:
@@ -232,6 +246,8 @@ class Generator:
                              f"got {self.config.sampler!r}")
         if int(self.config.hold_attempts) < 1:
             raise ValueError(f"hold_attempts must be >= 1, got {self.config.hold_attempts}")
+        if int(self.config.hold_shifts) not in (0, 2, 4):
+            raise ValueError(f"hold_shifts must be 0, 2 or 4, got {self.config.hold_shifts}")
         if self.config.sampler == "bank" and not getattr(self.net, "has_bank", False):
             raise ValueError("this checkpoint has no grasp bank (graspfield fit-prior --bank)")
         data_cfg = (self.metadata.get("config") or {}).get("data", {})
@@ -359,7 +375,7 @@ class Generator:
 
     def _bank_candidates(self, object_code: torch.Tensor, centred_points: NDArray[np.float64],
                          object_sdf: CloudSDF | None
-                         ) -> tuple[torch.Tensor, NDArray[np.int64]]:
+                         ) -> _BankCandidates:
         """The grasp bank's candidate latents for a cloud and the rows a draw picks from.
 
         The ``bank_neighbours`` (None: the checkpoint's ``bank_k``) bank grasps whose
@@ -375,7 +391,11 @@ class Generator:
 
         Returns
         -------
-        latents (C, latent_dim), eligible (M,) row indices into them; :meth:`_bank_pick`
+        _BankCandidates
+            latents (C, latent_dim), eligible (M,) row indices into them (:meth:`_bank_pick`)
+            and each candidate's whole stored hand placed in the cloud (C, V, 3)
+            object-centric metres (None without an SDF or without stored hand poses,
+            ``fit-prior --bank`` before session 10)
         """
         from model.geometry.shape import AXIS_FLIPS, shape_descriptor
         from model.nets.decoder import frame_vector, rot6d_columns_to_matrix
@@ -400,7 +420,7 @@ class Generator:
                              object_code.detach().float().cpu().expand(len(source), -1)], dim=1)
         latents = latents.to(device=object_code.device, dtype=object_code.dtype)
         if object_sdf is None or not net.bank_hand.shape[1]:
-            return latents, np.arange(len(latents))
+            return _BankCandidates(latents, np.arange(len(latents)), None)
         with torch.no_grad():
             hands = net.bank_hand[source].float()
             world = (hands @ rot.float().transpose(1, 2) + wrist.float()[:, None, :]) / GF_SCALE
@@ -413,18 +433,49 @@ class Generator:
         if not len(ok):
             order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
             ok = order[: max(1, len(order) // 4)]
-        return latents, ok
+        whole = None
+        if len(net.bank_hand_pose) == len(net.bank_z):
+            # The whole stored hands for the physics pre-screen: the hand model at zero
+            # global orientation, minus its wrist joint, is the hand in its wrist frame.
+            pose = net.bank_hand_pose[source].float()
+            with torch.no_grad():
+                rest = self.hand(torch.zeros(len(source), 3), pose[:, :45], pose[:, 45:])
+                local = (rest.vertices - rest.joints16[:, :1]).double()
+            whole = (local @ rot.transpose(1, 2) + wrist[:, None, :] / GF_SCALE).numpy()
+        return _BankCandidates(latents, ok, whole)
 
     @staticmethod
-    def _bank_pick(candidates: tuple[torch.Tensor, NDArray[np.int64]], seed: int,
-                   attempt: int = 0) -> torch.Tensor:
+    def _bank_pick(candidates: _BankCandidates, seed: int, attempt: int = 0) -> torch.Tensor:
         """The eligible candidate of ``seed``, (1, latent_dim). The pick depends on the
         seed alone (a grasp stays reproducible alone), and any ``m`` consecutive seeds pick
         the ``m`` eligible candidates once each (:func:`_spread_pick`), so a request's
         grasps repeat only when fewer qualify than grasps were asked for. Hold-test
-        attempt ``a`` of the seed takes the candidate ``a`` places after it (mod ``m``)."""
-        latents, ok = candidates
-        return latents[[int(ok[(_spread_pick(len(ok), seed) + int(attempt)) % len(ok)])]]
+        attempt ``a`` of the seed takes the candidate ``a * max(1, m // 4)`` places after
+        it (mod ``m``): a quarter of the list away, another source grasp, not one of the
+        same grasp's neighbouring axis flips (on the val split the adjacent candidate
+        failed the test with the first far more often than one two places on)."""
+        latents, ok = candidates.latents, candidates.eligible
+        return latents[[int(ok[_attempt_position(len(ok), seed, attempt)])]]
+
+    def _bank_prescreened(self, candidates: _BankCandidates, seed: int, attempt: int,
+                          score: Any) -> torch.Tensor:
+        """:meth:`_bank_pick` with a physics pre-screen of the stored hands: from the
+        pick's position, the first of at most ``hold_prescreen`` eligible candidates whose
+        own stored hand, placed in its carried frame, holds the reconstructed object
+        (``score(row)`` <= ``hold_max_cm``), else the one that moved it least. Costs one
+        simulation per screened candidate and no decoding."""
+        latents, ok = candidates.latents, candidates.eligible
+        m = len(ok)
+        start = _attempt_position(m, seed, attempt)
+        best_row, best_score = int(ok[start]), np.inf
+        for j in range(min(m, max(1, int(self.config.hold_prescreen)))):
+            row = int(ok[(start + j) % m])
+            value = float(score(row))
+            if value < best_score:
+                best_row, best_score = row, value
+            if value <= self.config.hold_max_cm:
+                break
+        return latents[[best_row]]
 
     def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
                      mode: str | None = None) -> _Decoded:
@@ -530,25 +581,38 @@ class Generator:
         with torch.no_grad():
             bank = (self._bank_candidates(code, centred, obj_sdf) if self.sampler == "bank"
                     else None)  # the candidates are the request's, picks per seed
-
-            def draw(k: int, attempt: int) -> torch.Tensor:
-                if bank is not None:
-                    return self._bank_pick(bank, seed + k, attempt)
-                return self.draw_latent(code, centred, seed + k + ATTEMPT_STRIDE * attempt,
-                                        obj_sdf)
         timings["encode"] = time.perf_counter() - t0
+        faces = np.asarray(self.hand.faces)
+        world: Any = None
+        screened: dict[int, float] = {}  # bank row -> its stored hand's displacement (cm)
+        prescreen = (hold and bank is not None and bank.hands_m is not None
+                     and int(cfg.hold_prescreen) > 1)
+
+        def stored_hand_score(row: int) -> float:
+            if row not in screened:
+                t = time.perf_counter()
+                screened[row] = (np.inf if world is None else float(
+                    world.displacement(bank.hands_m[row], faces).displacement_cm))
+                _add(timings, "hold", time.perf_counter() - t)
+            return screened[row]
+
+        def draw(k: int, attempt: int) -> torch.Tensor:
+            if bank is not None:
+                if prescreen:
+                    return self._bank_prescreened(bank, seed + k, attempt, stored_hand_score)
+                return self._bank_pick(bank, seed + k, attempt)
+            return self.draw_latent(code, centred, seed + k + ATTEMPT_STRIDE * attempt,
+                                    obj_sdf)
 
         attempts = max(1, int(cfg.hold_attempts)) if hold else 1
         bounds = meshing_bounds(centred * GF_SCALE)
         best: dict[int, _Candidate] = {}
-        first: dict[int, Any] = {}
-        first_seconds = first_refine = 0.0
         tries = dict.fromkeys(range(num_grasps), 0)
         pending = list(range(num_grasps))
-        faces = np.asarray(self.hand.faces)
         with tempfile.TemporaryDirectory(prefix="gf-hold-") as tmp:
-            world: Any = None
             try:
+                if prescreen:
+                    world = self._hold_world(cloud_sdf(), tmp, hold_gravity, timings)
                 for attempt in range(attempts):
                     if not pending:
                         break
@@ -556,12 +620,6 @@ class Generator:
                         latents = torch.cat([draw(k, attempt) for k in pending])
                     cands = self._decode_fit_refine(latents, [seed + k for k in pending],
                                                     bounds, refine, cloud_sdf, timings)
-                    if attempt == 0 and attempts > 1:
-                        first_seconds = time.perf_counter() - t0
-                        first_refine = timings.get("refine", 0.0)
-                        first = {seed + k: tuple(x.numpy().astype(np.float64) + centre for x in (
-                            c.fit_vertices, c.fit_joints, c.vertices, c.joints))
-                            for k, c in zip(pending, cands, strict=True) if c is not None}
                     if hold and world is None and any(c is not None for c in cands):
                         world = self._hold_world(cloud_sdf(), tmp, hold_gravity, timings)
                     t = time.perf_counter()
@@ -569,8 +627,9 @@ class Generator:
                     for k, cand in zip(pending, cands, strict=True):
                         tries[k] += 1
                         if cand is not None and world is not None:
-                            cand.hold_cm = float(world.displacement(
-                                cand.vertices.numpy().astype(np.float64), faces).displacement_cm)
+                            cand.hold_cm = self._hold_score(
+                                world, cand.vertices.numpy().astype(np.float64), faces,
+                                hold_gravity)
                         old = best.get(k)
                         if cand is not None and (old is None or _hold_key(cand) < _hold_key(old)):
                             best[k] = cand
@@ -630,7 +689,7 @@ class Generator:
                                          "task": "grasp_synthesis",
                                          "hand_model": self.hand.name},
                                   object_centre=centre, failed=failed)
-        return RunOutput(result, unrefined, unrefined_joints, first, first_seconds, first_refine)
+        return RunOutput(result, unrefined, unrefined_joints)
 
     def _decode_fit_refine(self, latents: torch.Tensor, seeds: list[int],
                            bounds: tuple[NDArray, NDArray], refine: bool,
@@ -684,6 +743,25 @@ class Generator:
                                 joints[n].detach())
         return out
 
+    def _hold_score(self, world: Any, hand_v: NDArray[np.float64], faces: NDArray,
+                    gravity: NDArray[np.float64]) -> float:
+        """Mean simulated displacement (cm) of the object against the hand as placed and
+        shifted by ``hold_shift_m`` along ± the horizontal axes (``hold_shifts``)."""
+        cfg = self.config
+        base = float(world.displacement(hand_v, faces).displacement_cm)
+        if not cfg.hold_shifts or base > 4.0 * cfg.hold_max_cm:
+            return base
+        g = gravity / np.linalg.norm(gravity)
+        helper = np.eye(3)[int(np.argmin(np.abs(g)))]
+        h1 = np.cross(g, helper)
+        h1 /= np.linalg.norm(h1)
+        h2 = np.cross(g, h1)
+        axes = [h1, h2][: int(cfg.hold_shifts) // 2]
+        shifted = [float(world.displacement(hand_v + sign * cfg.hold_shift_m * h,
+                                            faces).displacement_cm)
+                   for h in axes for sign in (1.0, -1.0)]
+        return float(np.mean([base, *shifted]))
+
     def _hold_world(self, cloud_sdf: CloudSDF, cache_dir: str, gravity: NDArray[np.float64],
                     timings: dict[str, float]) -> Any:
         """The hold test's pybullet world: the cloud's reconstructed surface, decomposed
@@ -717,6 +795,13 @@ class Generator:
 
 def _add(timings: dict[str, float], key: str, value: float) -> None:
     timings[key] = timings.get(key, 0.0) + value
+
+
+def _attempt_position(count: int, seed: int, attempt: int) -> int:
+    """Position in a ``count``-long candidate list of the seed's hold-test attempt: the
+    seed's :func:`_spread_pick`, then ``attempt`` quarters of the list on (another source
+    grasp rather than a neighbouring axis flip of the same one)."""
+    return (_spread_pick(count, seed) + int(attempt) * max(1, count // 4)) % max(count, 1)
 
 
 def _hold_key(cand: _Candidate) -> float:

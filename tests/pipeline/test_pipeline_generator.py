@@ -151,14 +151,15 @@ def test_hold_test_redraws_grasps_that_drop_the_object(analytic_net: torch.nn.Mo
     assert down.timings["attempts"] == 4.0 and down.timings["hold"] > 0.0
     assert [g.attempts for g in up.grasps] == [1, 1]
     assert all(g.hold_cm < 2.0 for g in up.grasps)
-    # the first attempts are reported for the evaluation's columns: both grasps, both times
-    first = results["down"].first_attempt
-    assert sorted(first) == [5, 6]
-    fv, fj, rv, rj = first[5]
-    assert fv.shape == rv.shape == (analytic_net.hand_vertices.shape[0], 3)
-    assert fj.shape == rj.shape == (21, 3)
-    # where a second attempt was kept, the returned hand is not the first attempt's
-    assert any(not np.allclose(first[g.seed][2], g.hand.vertices) for g in down.grasps)
+    # the request's own switch overrides the config: without the test, the first draws
+    gen_off = Generator(analytic_net, {"config": {"data": {"object_points": 128}}},
+                        config=GeneratorConfig(bf16=False, resolution=96, hold_test=True))
+    off = gen_off.generate(object_cloud, num_grasps=2, seed=5, refine=True,
+                           object_mesh=sphere_mesh(), hold_test=False)
+    assert [g.attempts for g in off.grasps] == [1, 1] and "hold" not in off.timings
+    # where a second draw was kept, the returned hand is not the first draw's
+    assert any(not np.allclose(a.hand.vertices, b.hand.vertices)
+               for a, b in zip(off.grasps, down.grasps, strict=True))
 
 
 def test_hold_test_off_by_default_and_validated(analytic_net: torch.nn.Module,

@@ -171,6 +171,46 @@ def test_fit_grasp_bank_keeps_every_training_grasp(fake_dataset: Path) -> None:
     centre = item["object_points"].mean(0)
     assert torch.allclose(w[0], item["wrist"] - centre, atol=0.02)
     assert torch.allclose(r[0], item["hand_rotation"], atol=1e-5)
+    # the stored finger pose and shape rebuild the whole hand in its wrist frame: the
+    # Generator's candidates carry it placed in the cloud (here: the grasp's own frame)
+    assert torch.equal(net.bank_hand_pose[0], torch.cat([
+        torch.tensor(np.asarray(arr["hand_pose"][g], np.float32)),
+        torch.tensor(np.asarray(arr["betas"][g], np.float32))]))
+    with torch.no_grad():
+        rest = hand(torch.zeros(1, 3), net.bank_hand_pose[:1, :45], net.bank_hand_pose[:1, 45:])
+    local = (rest.vertices[0] - rest.joints16[0, :1]) * GF_SCALE
+    whole = local @ item["hand_rotation"].T
+    # (up to a translation: the fake shards' stored wrist is not the hand model's)
+    assert torch.allclose(whole - whole.mean(0), posed.vertices[0] * GF_SCALE
+                          - posed.vertices[0].mean(0) * GF_SCALE, atol=2e-3)
+
+
+def test_prescreen_takes_the_first_stored_hand_that_holds_within_its_budget() -> None:
+    from model.pipeline.generator import _attempt_position, _BankCandidates
+
+    net = _net()
+    latents = torch.arange(10, dtype=torch.float32)[:, None].repeat(1, 3)  # row i: value i
+    bank = _BankCandidates(latents, np.arange(10), None)
+    gen = Generator(net, {}, config=GeneratorConfig(hold_prescreen=3, hold_max_cm=2.0))
+    start = _attempt_position(10, 4, 0)
+    calls: list[int] = []
+
+    def score(holding: set[int]):
+        def f(row: int) -> float:
+            calls.append(row)
+            return 0.5 if row in holding else 9.0 - 0.1 * ((row - start) % 10)
+        return f
+
+    # the second screened candidate holds: it is taken, the third is not simulated
+    second = (start + 1) % 10
+    got = gen._bank_prescreened(bank, 4, 0, score({second}))
+    assert int(got[0, 0]) == second and calls == [start, second]
+    # none of the three holds: the one that moved the object least, after 3 simulations
+    calls.clear()
+    got = gen._bank_prescreened(bank, 4, 0, score(set()))
+    assert len(calls) == 3 and int(got[0, 0]) == (start + 2) % 10
+    # attempt 1 starts a quarter of the list on
+    assert _attempt_position(10, 4, 1) == (start + 2) % 10
 
 
 def test_spread_pick_gives_distinct_candidates_to_consecutive_seeds() -> None:
