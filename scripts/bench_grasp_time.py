@@ -1,5 +1,8 @@
 """End-to-end time of one grasp (encode, decode + mesh, fit, refine), median over objects.
 
+With ``--hold`` the Generator's physics hold test runs too (its stage ``hold`` and the
+draws it took are printed; a redrawn grasp pays decode, fit and refine again).
+
     python scripts/bench_grasp_time.py --checkpoint model/checkpoints/gf-grasp-v1.safetensors \\
         --data /work/data/small --objects 8 --threads 2
 
@@ -28,6 +31,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resolution", type=int, default=None,
                         help="meshing grid points per axis (default: the Generator's)")
+    parser.add_argument("--hold", action="store_true", help="run the hold test")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -35,7 +39,7 @@ def main() -> None:
     from model.pipeline.generator import Generator, GeneratorConfig
     from training.dataset import GraspShardDataset
 
-    config = GeneratorConfig(metrics=False)
+    config = GeneratorConfig(metrics=False, hold_test=args.hold)
     if args.resolution is not None:
         config.resolution = args.resolution
     gen = Generator.from_checkpoint(args.checkpoint, config=config)
@@ -51,15 +55,17 @@ def main() -> None:
         if len(clouds) >= args.objects:
             break
     gen.generate(clouds[0], num_grasps=1, seed=args.seed)  # warm-up
-    totals, stages, failed = [], {}, 0
+    totals, stages, failed, draws = [], {}, 0, 0
     for k, cloud in enumerate(clouds):
         t = time.perf_counter()
         res = gen.generate(cloud, num_grasps=1, seed=args.seed + k)
         totals.append(time.perf_counter() - t)
         failed += int(res.failed)
-        for name in ("encode", "decode_mesh", "fit", "refine"):
+        draws += int(res.timings.get("attempts", 1))
+        for name in ("encode", "decode_mesh", "fit", "refine") + (("hold",) if args.hold else ()):
             stages.setdefault(name, []).append(float(res.timings.get(name, 0.0)))
-    print(f"{len(clouds)} objects, 1 grasp each, {args.threads} threads, failed {failed}")
+    print(f"{len(clouds)} objects, 1 grasp each, {args.threads} threads, failed {failed}, "
+          f"hold test {'on' if args.hold else 'off'}, draws {draws}")
     for name, values in stages.items():
         print(f"  {name:12s} median {statistics.median(values):.3f} s")
     print(f"  total        median {statistics.median(totals):.3f} s, "

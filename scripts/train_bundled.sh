@@ -12,23 +12,34 @@ graspfield data build --preset small --out "$DATA" --workers 2
 graspfield train --config gf-grasp-cpu-frame2 --data "$DATA" --out "$RUNS/gf-grasp-v3f" --bf16 --threads 1
 graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v3f/last.safetensors" --data "$DATA" \
   --out "$RUNS/gf-grasp-v3f/final.safetensors" --passes 2 --temperature 0.7 --threads 2
-# 2b. gf-grasp-v1 v1.3 (bundled): the skeleton-aware part head (gf-grasp-cpu-frame4: joint head
+# 2b. gf-grasp-v1 v1.3 (replaced): the skeleton-aware part head (gf-grasp-cpu-frame4: joint head
 #     + bone distances), warm-started from step 2's file, 4,000 steps (~56 min on 2 threads);
 #     then the sampling prior refitted (~40 s).
 graspfield train --config gf-grasp-cpu-frame4 --data "$DATA" --out "$RUNS/gf-grasp-v7" --bf16 --threads 2 \
   --set train.init_from="$RUNS/gf-grasp-v3f/final.safetensors"
 graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v7/last.safetensors" --data "$DATA" \
   --out "$RUNS/gf-grasp-v7/final.safetensors" --passes 2 --temperature 0.7 --threads 2
-# 2c. gf-grasp-v1 v1.4 (bundled): the same weights plus a grasp bank (the 1,051 training grasps'
+# 2c. gf-grasp-v1 v1.4 (replaced by v1.5): the same weights plus a grasp bank (the 1,051 training grasps'
 #     posterior means, wrist frames, hands, and their objects' shape descriptors and principal
 #     axes; 16 neighbours), which sampling then draws from; the Gaussians are kept (~30 s).
-#     The bundled v1.4 was made from the bundled v1.3 file (same weights as step 2b's output).
+#     The v1.4 file was made from the bundled v1.3 file (same weights as step 2b's output).
 graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v7/final.safetensors" --data "$DATA" \
   --out "$RUNS/gf-grasp-v7/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 --threads 1
+# 2d. gf-grasp-v1 v1.5 (bundled, session 10): v1.3's recipe retrained with a leaky object
+#     encoder (gf-grasp-cpu-frame5; v1.3's ReLU encoder had died: one code for every cloud),
+#     warm-started from step 2's file, 4,000 steps (75 min on 1 thread next to evaluations);
+#     then the sampling prior and the grasp bank (with the hands' poses, for the optional
+#     physics pre-screen) refitted (~1 min).
+graspfield train --config gf-grasp-cpu-frame5 --data "$DATA" --out "$RUNS/gf-grasp-v8" --bf16 --threads 1 \
+  --set train.init_from="$RUNS/gf-grasp-v3f/final.safetensors"
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v8/last.safetensors" --data "$DATA" \
+  --out "$RUNS/gf-grasp-v8/final.safetensors" --passes 2 --temperature 0.7 --threads 1
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v8/final.safetensors" --data "$DATA" \
+  --out "$RUNS/gf-grasp-v8/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 --threads 1
 # 3. the paper's baseline (parameter regression), 9 min
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
   --steps 600 --set losses.kl.weight=1e-4
-cp "$RUNS/gf-grasp-v7/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
+cp "$RUNS/gf-grasp-v8/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (issue 7; docs/MODEL_CARD.md, gf-recon): 16 extra

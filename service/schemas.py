@@ -40,14 +40,23 @@ class GraspParams(BaseModel):
         True, description="Physics check of each grasp (pybullet: the hand held fixed, the "
                           "object under gravity, against the surface reconstructed from the "
                           "points); a grasp the object falls out of (> 2 cm in 0.15 s) is "
-                          "drawn again, at most 3 draws per grasp, so a request can cost up to "
-                          "3x. Each grasp reports `hold_cm` and `attempts`.")
+                          "drawn again, at most 5 draws per grasp, so a request can cost up to "
+                          "5x. Each grasp reports `hold_cm` and `attempts`.")
     gravity: tuple[float, float, float] = Field(
         (0.0, 0.0, -1.0), description="Direction of gravity for the hold test in the "
-                                      "object's frame (any length, not zero).")
+                                      "object's frame (any length, not zero); a form field "
+                                      "takes it as `x,y,z`.")
     include_object_mesh: bool = Field(
         False, description="Return the object (mesh if uploaded, else the points used).")
     model: str | None = Field(None, description="Model name from GET /models (default: first).")
+
+    @field_validator("gravity", mode="before")
+    @classmethod
+    def _gravity_from_form(cls, value: Any) -> Any:
+        if isinstance(value, str):  # a multipart form field: "x,y,z" or "[x, y, z]"
+            parts = value.strip().strip("[]()").replace(",", " ").split()
+            return parts if len(parts) == 3 else value
+        return value
 
     @field_validator("gravity")
     @classmethod

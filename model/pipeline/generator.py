@@ -115,7 +115,9 @@ class GeneratorConfig:
         than ``hold_max_cm`` is drawn again with the attempt's seed (``seed`` then
         ``seed + ATTEMPT_STRIDE * a``; bank: the ``a``-th next eligible candidate), and
         the attempt with the smallest displacement is kept. Every attempt costs decode,
-        fit and refinement again, so a request costs at most this many times as much
+        fit and refinement again, so a request costs at most this many times as much.
+        Val split (20 objects x 5 grasps, bundled v1.4): 3 draws 1.72 cm (1.71 draws per
+        grasp, 3 % of grasps still drop the object), 5 draws 1.26 cm (2.08, 0 %)
     hold_max_cm : displacement (cm) under which a grasp is taken as holding
     hold_shifts, hold_shift_m : the test's score is the mean displacement over the hand as
         placed and ``hold_shifts`` copies shifted by ``hold_shift_m`` (0, 2 or 4: ± one or
@@ -129,8 +131,10 @@ class GeneratorConfig:
     hold_prescreen : with a grasp bank that stores whole hands (``graspfield fit-prior
         --bank-vertex-stride 1``), each draw first simulates the stored hands of up to this
         many eligible candidates (unshifted, no decoding) and decodes the first that holds
-        (see ``_bank_prescreened``); 0 or 1 turns it off. Needs a bank with hand poses
-        (``graspfield fit-prior --bank`` from session 10 on)
+        (see ``_bank_prescreened``); 0 or 1: off (the default). Needs a bank with hand
+        poses (``graspfield fit-prior --bank`` from session 10 on). Val split, 100 grasps,
+        5 draws: true-mesh displacement 1.44 cm with 8 pre-screens (1.98 draws per grasp)
+        against 1.26 cm without (2.08 draws), within this measure's noise (±0.25 cm)
     hold_vhacd_resolution : V-HACD voxel budget of the reconstructed surface (the
         evaluation uses 100,000 on true meshes; 20,000 took 0.6 s instead of 4.4 s on a
         bowl's 15,000-face cloud surface)
@@ -161,11 +165,11 @@ class GeneratorConfig:
     part_queries: int | None = 8000
     object_sdf_points: int = 3000
     hold_test: bool = False
-    hold_attempts: int = 3
+    hold_attempts: int = 5
     hold_max_cm: float = 2.0
     hold_shifts: int = 4
     hold_shift_m: float = 0.0015
-    hold_prescreen: int = 8
+    hold_prescreen: int = 0
     hold_gravity: tuple[float, float, float] = (0.0, 0.0, -9.8)
     hold_vhacd_resolution: int = 20_000
 

@@ -157,7 +157,8 @@ def test_unsupported_body_type(client: Any) -> None:
 @pytest.mark.parametrize(("params", "field"), [
     ({"num_grasps": 1000}, "num_grasps"), ({"num_grasps": 0}, "num_grasps"),
     ({"units": "inch"}, "units"), ({"seed": -1}, "seed"), ({"refine": "maybe"}, "refine"),
-    ({"num_grasp": 2}, "num_grasp"),
+    ({"num_grasp": 2}, "num_grasp"), ({"gravity": "0,0,0"}, "gravity"),
+    ({"gravity": "0,1"}, "gravity"), ({"hold_test": "maybe"}, "hold_test"),
 ])
 def test_invalid_parameters_json_and_form(client: Any, params: dict[str, Any], field: str) -> None:
     json_response = client.post("/grasps", json={"points": box_points().tolist(), **params})

@@ -164,6 +164,19 @@ def test_refine_flag_reaches_the_generator(client: Any) -> None:
                 data={"refine": "false", "num_grasps": "2"})
     call = client.doubles[0].calls[-1]
     assert call["refine"] is False and call["num_grasps"] == 2
+    assert call["hold_test"] is True and call["gravity"] == (0.0, 0.0, -1.0)  # the defaults
+
+
+def test_hold_test_and_gravity_reach_the_generator(client: Any) -> None:
+    client.post("/grasps", files={"file": ("o.npy", _file_bytes("npy"))},
+                data={"hold_test": "false", "gravity": "0, -9.8, 0"})
+    call = client.doubles[0].calls[-1]
+    assert call["hold_test"] is False and call["gravity"] == (0.0, -9.8, 0.0)
+    response = _post_json(client, box_points(), num_grasps=1, gravity=[1, 0, 0])
+    assert response.status_code == 200
+    assert client.doubles[0].calls[-1]["gravity"] == (1.0, 0.0, 0.0)
+    grasp = response.json()["grasps"][0]
+    assert grasp["attempts"] == 1 and "hold_cm" in grasp  # the double runs no hold test
 
 
 def _glb_json(data: bytes) -> dict[str, Any]:

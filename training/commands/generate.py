@@ -118,7 +118,7 @@ def generate(
         help="auto (the checkpoint's grasp bank if it has one), bank or gaussian.")] = "auto",
     hold: Annotated[bool, typer.Option(
         help="Physics hold test (gravity -z in the file's frame): grasps the object falls "
-             "out of are drawn again, at most 3 draws each.")] = True,
+             "out of are drawn again, at most 5 draws each.")] = True,
 ) -> None:
     """Generate grasps for OBJECT_FILE; writes meshes, parameters (JSON) and a PNG preview."""
     import torch
