@@ -39,6 +39,7 @@ import hashlib
 import os
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -179,22 +180,39 @@ def _read_obj_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     return parts
 
 
+_MUTE_LOCK = threading.Lock()
+_MUTE_STATE: dict[str, int] = {"depth": 0, "saved": -1}
+
+
 @contextlib.contextmanager
 def _silence_stdout() -> Iterator[None]:
-    """Silence C-level writes to fd 1 (V-HACD logs its progress to stdout)."""
+    """Silence C-level writes to fd 1 (V-HACD logs its progress to stdout).
+
+    Thread-safe: fd 1 is process-wide, so the first of overlapping callers (the service's
+    worker threads) redirects it and the last one restores it; a plain save/restore per
+    call would let an inner caller "restore" the muted fd and leave stdout muted."""
     sys.stdout.flush()
+    with _MUTE_LOCK:
+        if _MUTE_STATE["depth"] == 0:
+            try:
+                saved = os.dup(1)
+            except OSError:  # no real fd 1 (e.g. some embedded interpreters)
+                saved = -1
+            if saved >= 0:
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, 1)
+                os.close(devnull)
+            _MUTE_STATE["saved"] = saved
+        _MUTE_STATE["depth"] += 1
     try:
-        saved = os.dup(1)
-    except OSError:  # no real fd 1 (e.g. some embedded interpreters)
         yield
-        return
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
-            yield
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        with _MUTE_LOCK:
+            _MUTE_STATE["depth"] -= 1
+            if _MUTE_STATE["depth"] == 0 and _MUTE_STATE["saved"] >= 0:
+                os.dup2(_MUTE_STATE["saved"], 1)
+                os.close(_MUTE_STATE["saved"])
+                _MUTE_STATE["saved"] = -1
 
 
 def _mesh_key(centred_vertices: np.ndarray, faces: np.ndarray, params: VhacdParams) -> str:
