@@ -302,6 +302,10 @@ class LatentField:
         self.chunk_size = int(chunk_size)
         self.bf16 = bool(bf16)
         self.num_queries = 0
+        # Subnormal activations send this CPU's fp32 matmuls down a slow path: v1.5's fp32
+        # decoder took 1.43 s for 65k queries, 0.60 s with them flushed to zero (v1.2: 0.55
+        # s either way). Flushing (this thread's FTZ/DAZ flags) changes values < 1e-38 only.
+        torch.set_flush_denormal(True)
         with torch.no_grad():
             self._fast = _fast_decoder(net, self.latent, self.bf16) if fast else None
             self._hand_box = _local_hand_box(net, self.latent)
