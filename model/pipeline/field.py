@@ -9,8 +9,9 @@ optional bfloat16 autocast, and choose the meshing box.
 
 from __future__ import annotations
 
+import contextlib
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal
 
@@ -277,6 +278,23 @@ def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
     return None
 
 
+@contextlib.contextmanager
+def flushed_subnormals() -> Iterator[None]:
+    """Flush subnormal floats to zero for the block (this thread's FTZ/DAZ flags), then
+    restore the previous setting.
+
+    Subnormal activations send this CPU's fp32 matmuls down a slow path: gf-grasp-v1
+    v1.5's fp32 decoder took 1.43 s for 65k queries, 0.60 s flushed (v1.2: 0.55 s either
+    way); only values below 1.2e-38 change.
+    """
+    was_on = bool((torch.tensor([1e-40]) * 1.0).item() == 0.0)
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(was_on)
+
+
 class LatentField:
     """The grasping field of one decoder latent, evaluated in chunks.
 
@@ -302,17 +320,13 @@ class LatentField:
         self.chunk_size = int(chunk_size)
         self.bf16 = bool(bf16)
         self.num_queries = 0
-        # Subnormal activations send this CPU's fp32 matmuls down a slow path: v1.5's fp32
-        # decoder took 1.43 s for 65k queries, 0.60 s with them flushed to zero (v1.2: 0.55
-        # s either way). Flushing (this thread's FTZ/DAZ flags) changes values < 1e-38 only.
-        torch.set_flush_denormal(True)
         with torch.no_grad():
             self._fast = _fast_decoder(net, self.latent, self.bf16) if fast else None
             self._hand_box = _local_hand_box(net, self.latent)
 
     def _decode(self, points: torch.Tensor, parts: bool = True) -> dict[str, torch.Tensor]:
         self.num_queries += int(points.shape[0])
-        with torch.no_grad():
+        with torch.no_grad(), flushed_subnormals():
             if self._fast is not None:
                 out = {k: v.float() for k, v in self._fast(points.float(), parts).items()}
             else:

@@ -184,3 +184,13 @@ def test_evaluation_reports_first_attempts_and_the_hold_column(
         assert report["table"][column]["count"] == 2
     kept = [g for g in report["grasps"] if g["column"] == HOLD_COLUMN]
     assert all(g["attempts"] == 2 and g["hold_cm"] is not None for g in kept)
+
+
+def test_flushed_subnormals_is_scoped() -> None:
+    from model.pipeline.field import flushed_subnormals
+
+    tiny = torch.tensor([1e-40])
+    assert float((tiny * 1.0)[0]) != 0.0  # subnormals live outside the block
+    with flushed_subnormals():
+        assert float((tiny * 1.0)[0]) == 0.0
+    assert float((tiny * 1.0)[0]) != 0.0  # and again after it
