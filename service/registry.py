@@ -132,7 +132,9 @@ class ModelRegistry:
         for loaded in self.models.values():
             if isinstance(loaded.generator, Generator):
                 for k in range(max(0, int(runs))):
-                    loaded.generator.generate(cloud, num_grasps=1, seed=k, refine=True)
+                    # No hold test: it warms no kernels, and its V-HACD would add seconds.
+                    loaded.generator.generate(cloud, num_grasps=1, seed=k, refine=True,
+                                              hold_test=False)
         return time.perf_counter() - start
 
     def _load_one(self, path: Path, factory: GeneratorFactory, hand_model_path: Path | None,

@@ -22,6 +22,7 @@ Everything returned is in the caller's frame, metres.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -128,11 +129,10 @@ class GeneratorConfig:
         objects x 5 grasps, 3 draws, the same draws scored each way): true-mesh
         displacement 1.76-1.98 cm with the unshifted hand alone, 1.53-1.63 cm with 4
         shifts of 1.5 mm
-    hold_prescreen : with a grasp bank that stores whole hands (``graspfield fit-prior
-        --bank-vertex-stride 1``), each draw first simulates the stored hands of up to this
-        many eligible candidates (unshifted, no decoding) and decodes the first that holds
-        (see ``_bank_prescreened``); 0 or 1: off (the default). Needs a bank with hand
-        poses (``graspfield fit-prior --bank`` from session 10 on). Val split, 100 grasps,
+    hold_prescreen : with a grasp bank that stores its hands' poses (``graspfield fit-prior
+        --bank`` from session 10 on), each draw first simulates the whole stored hands of up
+        to this many eligible candidates (unshifted, no decoding) and decodes the first that
+        holds (see ``_bank_prescreened``); 0 or 1: off (the default). Val split, 100 grasps,
         5 draws: true-mesh displacement 1.44 cm with 8 pre-screens (1.98 draws per grasp)
         against 1.26 cm without (2.08 draws), within this measure's noise (±0.25 cm)
     hold_vhacd_resolution : V-HACD voxel budget of the reconstructed surface (the
@@ -378,7 +378,7 @@ class Generator:
         return best
 
     def _bank_candidates(self, object_code: torch.Tensor, centred_points: NDArray[np.float64],
-                         object_sdf: CloudSDF | None
+                         object_sdf: CloudSDF | None, whole_hands: bool = False
                          ) -> _BankCandidates:
         """The grasp bank's candidate latents for a cloud and the rows a draw picks from.
 
@@ -398,8 +398,9 @@ class Generator:
         _BankCandidates
             latents (C, latent_dim), eligible (M,) row indices into them (:meth:`_bank_pick`)
             and each candidate's whole stored hand placed in the cloud (C, V, 3)
-            object-centric metres (None without an SDF or without stored hand poses,
-            ``fit-prior --bank`` before session 10)
+            object-centric metres (only with ``whole_hands``, for the pre-screen; None
+            without an SDF or without stored hand poses, ``fit-prior --bank`` before
+            session 10)
         """
         from model.geometry.shape import AXIS_FLIPS, shape_descriptor
         from model.nets.decoder import frame_vector, rot6d_columns_to_matrix
@@ -438,7 +439,7 @@ class Generator:
             order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
             ok = order[: max(1, len(order) // 4)]
         whole = None
-        if len(net.bank_hand_pose) == len(net.bank_z):
+        if whole_hands and len(net.bank_hand_pose) == len(net.bank_z):
             # The whole stored hands for the physics pre-screen: the hand model at zero
             # global orientation, minus its wrist joint, is the hand in its wrist frame.
             pose = net.bank_hand_pose[source].float()
@@ -582,15 +583,15 @@ class Generator:
                 sdf_cache[0] = self.object_sdf(sdf_cloud, object_latent)
             return sdf_cache[0]
 
-        with torch.no_grad():
-            bank = (self._bank_candidates(code, centred, obj_sdf) if self.sampler == "bank"
-                    else None)  # the candidates are the request's, picks per seed
+        want_prescreen = hold and int(cfg.hold_prescreen) > 1
+        with torch.no_grad():  # the bank's candidates are the request's, picks per seed
+            bank = (self._bank_candidates(code, centred, obj_sdf, whole_hands=want_prescreen)
+                    if self.sampler == "bank" else None)
         timings["encode"] = time.perf_counter() - t0
         faces = np.asarray(self.hand.faces)
         world: Any = None
         screened: dict[int, float] = {}  # bank row -> its stored hand's displacement (cm)
-        prescreen = (hold and bank is not None and bank.hands_m is not None
-                     and int(cfg.hold_prescreen) > 1)
+        prescreen = want_prescreen and bank is not None and bank.hands_m is not None
 
         def stored_hand_score(row: int) -> float:
             if row not in screened:
@@ -613,7 +614,8 @@ class Generator:
         best: dict[int, _Candidate] = {}
         tries = dict.fromkeys(range(num_grasps), 0)
         pending = list(range(num_grasps))
-        with tempfile.TemporaryDirectory(prefix="gf-hold-") as tmp:
+        with (tempfile.TemporaryDirectory(prefix="gf-hold-") if hold
+              else contextlib.nullcontext("")) as tmp:
             try:
                 if prescreen:
                     world = self._hold_world(cloud_sdf(), tmp, hold_gravity, timings)
@@ -642,7 +644,7 @@ class Generator:
                                             and held.hold_cm > cfg.hold_max_cm):
                             retry.append(k)
                     if world is not None:
-                        timings["hold"] = timings.get("hold", 0.0) + time.perf_counter() - t
+                        _add(timings, "hold", time.perf_counter() - t)
                     pending = retry
             finally:
                 if world is not None:

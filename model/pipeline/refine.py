@@ -166,19 +166,25 @@ class CloudSDF:
         return self.grid(points)
 
     def surface_mesh(self) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
-        """Zero level set of the grid (marching cubes): an object mesh for metrics, metres."""
+        """Zero level set of the grid (marching cubes): an object mesh for the metrics and
+        the Generator's hold test, metres. Computed once per instance (the grid is fixed)."""
+        cached = getattr(self, "_surface", None)
+        if cached is not None:
+            return cached
         from skimage.measure import marching_cubes
 
         from model.geometry.meshing import largest_component
 
         values = self.grid.values.numpy()
         if not (values < 0).any():
-            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
+            self._surface = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32))
+            return self._surface
         verts, faces, _, _ = marching_cubes(values, 0.0, spacing=(self.grid.spacing,) * 3,
                                             gradient_direction="descent")
         verts = verts + self.grid.origin.numpy()
         verts, faces = largest_component(verts, faces)
-        return verts.astype(np.float32), faces.astype(np.int32)
+        self._surface = (verts.astype(np.float32), faces.astype(np.int32))
+        return self._surface
 
 
 def estimate_normals(points: ArrayLike, k: int = 12) -> NDArray[np.float64]:

@@ -24,9 +24,6 @@ def fit_prior(
         help="Also store a grasp bank, which sampling then draws from.")] = False,
     bank_neighbours: Annotated[int, typer.Option(
         min=1, max=1024, help="Bank grasps of the most similar objects a draw screens.")] = 16,
-    bank_vertex_stride: Annotated[int, typer.Option(
-        min=1, max=64, help="Store every n-th hand vertex of each bank grasp (the "
-                            "contact screen's points).")] = 8,
 ) -> None:
     """Fit the sampling priors of a hand-frame field (training/expost.py): ex-post
     Gaussians over the training posteriors and, with --bank, a grasp bank."""
@@ -48,7 +45,7 @@ def fit_prior(
                                       "passes": passes, "seed": seed, **stats}
         if bank:
             bstats = fit_grasp_bank(loaded.model, data, neighbours=bank_neighbours,
-                                    vertex_stride=bank_vertex_stride, progress=True)
+                                    progress=True)
             meta["grasp_bank"] = {"data": str(data), **bstats}
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
