@@ -127,8 +127,14 @@ def lbs(
     pose_feature = (rot_mats[:, 1:] - eye).reshape(batch, -1)
     v_posed = v_shaped + (pose_feature @ posedirs).reshape(batch, -1, 3)
     posed_joints, transforms = batch_rigid_transform(rot_mats, joints, parents)
-    n_j = transforms.shape[1]
-    # Blend the top 3x4 of the joint transforms per vertex (one product), then apply.
-    per_vertex = (weights @ transforms[..., :3, :].reshape(batch, n_j, 12)).reshape(batch, -1, 3, 4)
-    vertices = (per_vertex[..., :3] @ v_posed[..., None])[..., 0] + per_vertex[..., 3]
+    # Vertices along the last axis: one (B, 3, V) GEMM per column of the blended 3x4
+    # transforms, then a 4-term sum over contiguous V-long rows. The obvious layout's
+    # (B * V)-batched 3x4 products, and the gradient of their slices, cost about twice
+    # as much per step of the synthesis, fit and refinement loops.
+    top = transforms[..., :3, :]  # (B, J, 3, 4)
+    w_t = weights.T  # (J, V)
+    col = [top[..., k].transpose(1, 2) @ w_t for k in range(4)]  # 4 x (B, 3, V)
+    v_t = v_posed.transpose(1, 2)  # (B, 3, V)
+    vertices = (col[0] * v_t[:, 0:1] + col[1] * v_t[:, 1:2] + col[2] * v_t[:, 2:3]
+                + col[3]).transpose(1, 2)
     return vertices, posed_joints, transforms

@@ -152,3 +152,28 @@ def test_card_keeps_the_notes_below_the_marker(tiny: tuple[Path, float], tmp_pat
     assert again.count(NOTES_MARKER) == 1
     assert "Measured: the build took 1 minute." in again
     assert figure.stat().st_size > 1000
+
+
+def test_further_batches_run_only_below_more_batches_below(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``more_batches_below``: an object that has that many grasps after a batch stops there."""
+    from dataclasses import replace
+
+    from training.data.build import ObjectWorker, make_plan
+
+    preset = replace(MICRO, grasps_per_object=4, max_batches=2, categories=("box",))
+    entry = make_plan(preset, 0).objects[0]
+    counts = {}
+    for below in (None, 1):
+        worker = ObjectWorker(replace(preset, more_batches_below=below), 0)
+        calls = []
+        synthesize = worker.synth.synthesize
+        monkeypatch.setattr(worker.synth, "synthesize",
+                            lambda *a, _f=synthesize, _c=calls, **k: _c.append(1) or _f(*a, **k))
+        monkeypatch.setattr(worker, "_renders", lambda *a, **k: {})
+        arrays, _ = worker.grasps_for_object(entry)
+        counts[below] = (len(calls), len(arrays.get("grasp_type", [])))
+    first_batch = counts[1][1]
+    assert first_batch >= 1, counts  # a box gives grasps from its first batch
+    assert counts[1][0] == 1  # ... so with more_batches_below=1 no second batch runs
+    if counts[None][1] < 4:
+        assert counts[None][0] == 2  # without it, the quota drives a second batch

@@ -64,3 +64,30 @@ def test_rotating_a_joint_moves_only_its_descendants(hand, joint):
     children = sub[1:]
     if children:
         assert np.linalg.norm(out.joints16[0, children].numpy() - rest_joints[children], axis=1).min() > 0.005
+
+
+def test_skinning_matches_the_per_vertex_textbook_formula(hand):
+    """The column-wise skinning layout equals v' = (sum_j w_vj T_j) [v; 1], values and gradients."""
+    from model.hand.lbs import lbs
+
+    g = torch.Generator().manual_seed(3)
+    betas = torch.randn(3, 10, dtype=torch.float64, generator=g).requires_grad_(True)
+    pose = (0.4 * torch.randn(3, 48, dtype=torch.float64, generator=g)).requires_grad_(True)
+    args = (hand.v_template, hand.shapedirs, hand.posedirs, hand.j_regressor, hand.parents,
+            hand.lbs_weights)
+    vertices, _, transforms = lbs(betas, pose, *args)
+    # The posed, shaped rest vertices, rebuilt as the layer defines them.
+    n_v = hand.v_template.shape[0]
+    v_shaped = hand.v_template + torch.einsum("bs,vcs->bvc", betas, hand.shapedirs)
+    rot = axis_angle_to_matrix(pose.reshape(3, -1, 3))
+    feature = (rot[:, 1:] - torch.eye(3, dtype=torch.float64)).reshape(3, -1)
+    v_posed = v_shaped + (feature @ hand.posedirs).reshape(3, n_v, 3)
+    blended = torch.einsum("vj,bjrc->bvrc", hand.lbs_weights, transforms)
+    homogeneous = torch.cat([v_posed, torch.ones(3, n_v, 1, dtype=torch.float64)], -1)
+    expected = torch.einsum("bvrc,bvc->bvr", blended, homogeneous)[..., :3]
+    torch.testing.assert_close(vertices, expected, rtol=0, atol=1e-12)
+    weights = torch.randn(vertices.shape, dtype=torch.float64, generator=g)
+    grads = torch.autograd.grad((vertices * weights).sum(), (betas, pose), retain_graph=True)
+    grads_ref = torch.autograd.grad((expected * weights).sum(), (betas, pose))
+    for a, b in zip(grads, grads_ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)

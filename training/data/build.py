@@ -59,6 +59,10 @@ class Preset:
     min_fingers: int = 3
     min_fingers_two_finger_types: int = 2
     max_power_share: float = 0.6  # per object, so precision grasps make up >= a third
+    # A further candidate batch runs only while the object has fewer accepted grasps than
+    # this (None: while it has fewer than grasps_per_object). Objects that filled a good
+    # part of their quota from the first batch keep it; only hard ones get a second try.
+    more_batches_below: int | None = None
     categories: tuple[str, ...] | None = None  # None = every procedural category
 
 
@@ -66,9 +70,12 @@ PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", objects_per_category=1, grasps_per_object=2, candidates_per_batch=16,
                    max_batches=1, objects_per_shard=2, synthesis_steps=80),
     "small": Preset("small", objects_per_category=20, grasps_per_object=8),
-    # Up to 10 per object: easy objects give 10, hard ones (jars, boxes) 1-3; measured mean
-    # 7.2 per object. 80 steps: 95 % of the 120-step yield at 65 % of the synthesis time.
-    "default": Preset("default", objects_per_category=150, grasps_per_object=10, synthesis_steps=80),
+    # Up to 12 per object, a second batch only below 5: easy objects fill most of their
+    # quota from one batch, hard ones (jars, boxes) give 1-4 from two. Measured on 30 objects
+    # (2 processes): 10 % less time per object than "up to 10, second batch below 10", at
+    # 4 % fewer grasps. 80 steps: 95 % of the 120-step yield at 65 % of the synthesis time.
+    "default": Preset("default", objects_per_category=150, grasps_per_object=12, synthesis_steps=80,
+                      more_batches_below=5),
 }
 
 
@@ -251,6 +258,9 @@ class ObjectWorker:
         try:
             for batch in range(p.max_batches):
                 if len(accepted) >= p.grasps_per_object:
+                    break
+                if batch > 0 and p.more_batches_below is not None \
+                        and len(accepted) >= p.more_batches_below:
                     break
                 # Once the object has its share of power grasps, a further batch draws only
                 # precision types: power candidates would be optimised and then dropped

@@ -139,6 +139,14 @@ class GraspSynthesizer:
         self.opt_hand = hand.subset(np.union1d(zone_ids, others))
         self.zone_rows = torch.as_tensor(self.opt_hand.rows(self.zone_table.numpy().ravel())
                                          ).reshape(self.zone_table.shape)
+        # The soft-min runs per group of zones of similar length (the palm has 168
+        # vertices, the other zones 11-37): the padded (Z, 168) table was 5.6x the
+        # vertices it holds, and its logsumexp a tenth of a synthesis step.
+        lengths = self.zone_valid.sum(dim=1)
+        long_zone = lengths > 64
+        self._zone_groups = [(torch.nonzero(g).flatten(), int(lengths[g].max()))
+                             for g in (~long_zone, long_zone) if bool(g.any())]
+        self._zone_order = torch.argsort(torch.cat([z for z, _ in self._zone_groups]))
         is_other = ~np.isin(self.opt_hand.vertex_ids, zone_ids)
         self.penetration_weight = torch.as_tensor(np.where(is_other, float(stride), 1.0),
                                                   dtype=torch.float32)
@@ -379,11 +387,17 @@ class GraspSynthesizer:
         hands_mean = self.hand.hands_mean * 0
         comps = self.hand.hands_components
 
-        def zone_distances(sdf_v: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
+        groups_opt = [(self.zone_rows[z, :n], self.zone_valid[z, :n]) for z, n in self._zone_groups]
+        groups_full = [(self.zone_table[z, :n], self.zone_valid[z, :n]) for z, n in self._zone_groups]
+
+        def zone_distances(sdf_v: torch.Tensor, groups: list) -> torch.Tensor:
             """Soft-min distance of every zone to the contact target, (B, Z) metres."""
-            d = torch.abs(sdf_v[:, table] - cfg.contact_target_m)  # (B, Z, L)
-            d = torch.where(self.zone_valid, d, torch.ones(()))  # padding: 1 m, weight 0
-            return E.soft_min(d, 0.002, dim=2)
+            parts = []
+            for table, valid in groups:
+                d = torch.abs(sdf_v[:, table] - cfg.contact_target_m)  # (B, Zg, Lg)
+                d = torch.where(valid, d, torch.ones(()))  # padding: 1 m, weight 0
+                parts.append(E.soft_min(d, 0.002, dim=2))
+            return torch.cat(parts, dim=1)[:, self._zone_order]
 
         def make_energy(idx: torch.Tensor):
             act, pts_b = active_all[idx], obj_pts[idx]
@@ -391,7 +405,7 @@ class GraspSynthesizer:
             def energy(p: E.HandParameters) -> torch.Tensor:
                 out = self.opt_hand(p.global_orient, p.hand_pose, p.betas, p.transl)
                 sdf_v = sdf(out.vertices)
-                zd = zone_distances(sdf_v, self.zone_rows)
+                zd = zone_distances(sdf_v, groups_opt)
                 reach = 0.05
                 att = torch.where(zd < reach, zd.square(), reach * (2 * zd - reach))
                 att = (att * act).sum(dim=1)
@@ -422,7 +436,7 @@ class GraspSynthesizer:
             self._squeeze(params, sdf)
             out = self.hand(params.global_orient, params.hand_pose, params.betas, params.transl)
             sdf_v = sdf(out.vertices)
-            zd = torch.where(active, zone_distances(sdf_v, self.zone_table), torch.zeros(1))
+            zd = torch.where(active, zone_distances(sdf_v, groups_full), torch.zeros(1))
         return GraspCandidates(
             global_orient=params.global_orient.numpy().astype(np.float32),
             hand_pose=params.hand_pose.numpy().astype(np.float32),
