@@ -177,3 +177,15 @@ def test_further_batches_run_only_below_more_batches_below(monkeypatch: pytest.M
     assert counts[1][0] == 1  # ... so with more_batches_below=1 no second batch runs
     if counts[None][1] < 4:
         assert counts[None][0] == 2  # without it, the quota drives a second batch
+
+
+def test_power_draw_sets_the_power_share_and_keeps_the_precision_ratios() -> None:
+    from training.data.build import _mix
+    from training.data.grasps import DEFAULT_MIX
+
+    assert _mix(None) is None
+    mix = _mix(0.3)
+    assert mix["power"] == 0.3 and abs(sum(mix.values()) - 1.0) < 1e-12
+    assert abs(mix["tripod"] / mix["pinch"] - DEFAULT_MIX["tripod"] / DEFAULT_MIX["pinch"]) < 1e-12
+    with pytest.raises(ValueError, match="power_draw"):
+        _mix(1.0)

@@ -63,6 +63,10 @@ class Preset:
     # this (None: while it has fewer than grasps_per_object). Objects that filled a good
     # part of their quota from the first batch keep it; only hard ones get a second try.
     more_batches_below: int | None = None
+    # Share of power grasps among the drawn candidates (None: DEFAULT_MIX's 0.42); the
+    # precision types keep their relative weights. Power candidates are accepted about
+    # four times as often as precision ones.
+    power_draw: float | None = None
     categories: tuple[str, ...] | None = None  # None = every procedural category
 
 
@@ -70,12 +74,15 @@ PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", objects_per_category=1, grasps_per_object=2, candidates_per_batch=16,
                    max_batches=1, objects_per_shard=2, synthesis_steps=80),
     "small": Preset("small", objects_per_category=20, grasps_per_object=8),
-    # Up to 12 per object, a second batch only below 5: easy objects fill most of their
-    # quota from one batch, hard ones (jars, boxes) give 1-4 from two. Measured on 30 objects
-    # (2 processes): 10 % less time per object than "up to 10, second batch below 10", at
-    # 4 % fewer grasps. 80 steps: 95 % of the 120-step yield at 65 % of the synthesis time.
-    "default": Preset("default", objects_per_category=150, grasps_per_object=12, synthesis_steps=80,
-                      more_batches_below=5),
+    # Up to 14 per object (at most 7 power), a second batch only below 5: easy objects fill
+    # most of their quota from one batch, hard ones (jars, boxes) give 1-4 from two. Measured
+    # on 30 objects (2 processes): 9 % less time per object than "up to 10, second batch
+    # below 10", at 3 % fewer grasps. One batch mostly, so fewer precision-only second
+    # batches: power is drawn for 36 % of the candidates, not 42 %, and the cap of 7 power
+    # grasps leaves easy objects room for 7 precision ones.
+    # 80 steps: 95 % of the 120-step yield at 65 % of the synthesis time.
+    "default": Preset("default", objects_per_category=150, grasps_per_object=14, synthesis_steps=80,
+                      more_batches_below=5, max_power_share=0.5, power_draw=0.36),
 }
 
 
@@ -266,7 +273,7 @@ class ObjectWorker:
                 # precision types: power candidates would be optimised and then dropped
                 # (measured: 11 % of all optimised candidates).
                 mix = ({k: v for k, v in DEFAULT_MIX.items() if k != "power"}
-                       if n_power >= max_power else None)
+                       if n_power >= max_power else _mix(p.power_draw))
                 try:
                     cand = self.synth.synthesize(ov, of, p.candidates_per_batch,
                                                  seed=_seed(self.seed, entry.index, 100 + batch),
@@ -398,6 +405,19 @@ class ObjectWorker:
 class _Mesh:
     vertices: np.ndarray
     faces: np.ndarray
+
+
+def _mix(power_draw: float | None) -> dict[str, float] | None:
+    """Grasp-type draw probabilities with power at ``power_draw`` (None: the default mix)."""
+    from training.data.grasps import DEFAULT_MIX
+
+    if power_draw is None:
+        return None
+    if not 0.0 <= power_draw < 1.0:
+        raise ValueError(f"power_draw must be in [0, 1), got {power_draw}")
+    rest = sum(v for k, v in DEFAULT_MIX.items() if k != "power")
+    return {k: power_draw if k == "power" else v * (1.0 - power_draw) / rest
+            for k, v in DEFAULT_MIX.items()}
 
 
 def _seed(base: int, *parts: int) -> int:
