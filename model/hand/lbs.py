@@ -129,8 +129,8 @@ def lbs(
     posed_joints, transforms = batch_rigid_transform(rot_mats, joints, parents)
     # Vertices along the last axis: one (B, 3, V) GEMM per column of the blended 3x4
     # transforms, then a 4-term sum over contiguous V-long rows. The obvious layout's
-    # (B * V)-batched 3x4 products, and the gradient of their slices, cost about twice
-    # as much per step of the synthesis, fit and refinement loops.
+    # (B * V)-batched 3x4 products, and the gradient of their slices, took ~1.5x as long
+    # (forward + backward, full hand, batch 48; same values bit for bit).
     top = transforms[..., :3, :]  # (B, J, 3, 4)
     w_t = weights.T  # (J, V)
     col = [top[..., k].transpose(1, 2) @ w_t for k in range(4)]  # 4 x (B, 3, V)

@@ -142,11 +142,14 @@ class GraspSynthesizer:
         # The soft-min runs per group of zones of similar length (the palm has 168
         # vertices, the other zones 11-37): the padded (Z, 168) table was 5.6x the
         # vertices it holds, and its logsumexp a tenth of a synthesis step.
+        # Each group: (optimisation-hand rows, full-hand rows, valid mask), all (Zg, Lg).
         lengths = self.zone_valid.sum(dim=1)
         long_zone = lengths > 64
-        self._zone_groups = [(torch.nonzero(g).flatten(), int(lengths[g].max()))
-                             for g in (~long_zone, long_zone) if bool(g.any())]
-        self._zone_order = torch.argsort(torch.cat([z for z, _ in self._zone_groups]))
+        groups = [(torch.nonzero(g).flatten(), int(lengths[g].max()))
+                  for g in (~long_zone, long_zone) if bool(g.any())]
+        self._zone_groups = [(self.zone_rows[z, :n], self.zone_table[z, :n], self.zone_valid[z, :n])
+                             for z, n in groups]
+        self._zone_order = torch.argsort(torch.cat([z for z, _ in groups]))
         is_other = ~np.isin(self.opt_hand.vertex_ids, zone_ids)
         self.penetration_weight = torch.as_tensor(np.where(is_other, float(stride), 1.0),
                                                   dtype=torch.float32)
@@ -387,13 +390,12 @@ class GraspSynthesizer:
         hands_mean = self.hand.hands_mean * 0
         comps = self.hand.hands_components
 
-        groups_opt = [(self.zone_rows[z, :n], self.zone_valid[z, :n]) for z, n in self._zone_groups]
-        groups_full = [(self.zone_table[z, :n], self.zone_valid[z, :n]) for z, n in self._zone_groups]
-
-        def zone_distances(sdf_v: torch.Tensor, groups: list) -> torch.Tensor:
-            """Soft-min distance of every zone to the contact target, (B, Z) metres."""
+        def zone_distances(sdf_v: torch.Tensor, full_hand: bool) -> torch.Tensor:
+            """Soft-min distance of every zone to the contact target, (B, Z) metres;
+            ``sdf_v`` of the optimisation hand's vertices, or of the full hand's."""
             parts = []
-            for table, valid in groups:
+            for opt_rows, full_rows, valid in self._zone_groups:
+                table = full_rows if full_hand else opt_rows
                 d = torch.abs(sdf_v[:, table] - cfg.contact_target_m)  # (B, Zg, Lg)
                 d = torch.where(valid, d, torch.ones(()))  # padding: 1 m, weight 0
                 parts.append(E.soft_min(d, 0.002, dim=2))
@@ -405,7 +407,7 @@ class GraspSynthesizer:
             def energy(p: E.HandParameters) -> torch.Tensor:
                 out = self.opt_hand(p.global_orient, p.hand_pose, p.betas, p.transl)
                 sdf_v = sdf(out.vertices)
-                zd = zone_distances(sdf_v, groups_opt)
+                zd = zone_distances(sdf_v, full_hand=False)
                 reach = 0.05
                 att = torch.where(zd < reach, zd.square(), reach * (2 * zd - reach))
                 att = (att * act).sum(dim=1)
@@ -436,7 +438,7 @@ class GraspSynthesizer:
             self._squeeze(params, sdf)
             out = self.hand(params.global_orient, params.hand_pose, params.betas, params.transl)
             sdf_v = sdf(out.vertices)
-            zd = torch.where(active, zone_distances(sdf_v, groups_full), torch.zeros(1))
+            zd = torch.where(active, zone_distances(sdf_v, full_hand=True), torch.zeros(1))
         return GraspCandidates(
             global_orient=params.global_orient.numpy().astype(np.float32),
             hand_pose=params.hand_pose.numpy().astype(np.float32),
