@@ -121,7 +121,9 @@ class GraspShardDataset(Dataset):
     with_params : bool
         Also return hand parameters (baseline training), rotated consistently.
     max_grasps : int, optional
-        Use only the first ``max_grasps`` grasps (e.g. a fixed validation subset).
+        Use only ``max_grasps`` grasps, evenly spaced over the split in shard order (a
+        fixed validation or evaluation subset). Shards are category-major, so the first
+        ``max_grasps`` would cover only the first categories.
     cache_shards : int
         Loaded (compressed) shards kept in memory per process.
     with_frame : bool
@@ -174,7 +176,10 @@ class GraspShardDataset(Dataset):
             with np.load(path, allow_pickle=False) as npz:
                 count = int(npz["object_index"].shape[0])
             index += [(s, g) for g in range(count)]
-        self.index = index[:max_grasps] if max_grasps is not None else index
+        if max_grasps is not None and max_grasps < len(index):
+            m = max(int(max_grasps), 0)
+            index = [index[i] for i in (np.arange(m) * len(index)) // max(m, 1)]
+        self.index = index
         self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
 
     def __len__(self) -> int:

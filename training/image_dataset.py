@@ -68,7 +68,8 @@ class ImageGraspDataset(GraspShardDataset):
         Training augmentation and a random view; False: view 0, the mean crop, no jitter.
     seed : int
     max_grasps : int, optional
-        Only the first ``max_grasps`` grasps.
+        Only ``max_grasps`` grasps, evenly spaced over the split (as
+        :class:`training.dataset.GraspShardDataset`).
     crop_scale : (float, float)
         Range of the crop side / larger side of the tight box (augmented; mean otherwise).
     crop_shift : float

@@ -63,7 +63,9 @@ def init_weights(net: nn.Module, path: Path) -> dict[str, list[str]]:
     Only the weights move over (not the optimiser, schedule or step: the run starts at step
     0). Tensors present in both must have the same shape; modules of ``net`` that the
     checkpoint lacks (a head added or replaced since) keep their fresh initialisation, and
-    checkpoint tensors ``net`` has no place for are left out.
+    checkpoint tensors ``net`` has no place for are left out. A grasp bank (``bank_*``
+    buffers, fitted after training by ``graspfield fit-prior --bank``) is not carried over:
+    the warm-started network starts without one, so a bundled (banked) file can seed a run.
 
     Returns
     -------
@@ -80,7 +82,8 @@ def init_weights(net: nn.Module, path: Path) -> dict[str, list[str]]:
     """
     from model.checkpoint import load_checkpoint
 
-    source = load_checkpoint(path).model.state_dict()
+    source = {k: v for k, v in load_checkpoint(path).model.state_dict().items()
+              if not k.startswith("bank_")}
     target = net.state_dict()
     bad = [k for k, v in source.items() if k in target and target[k].shape != v.shape]
     if bad:

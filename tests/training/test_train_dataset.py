@@ -86,3 +86,18 @@ def test_frames_follow_the_rotation_augmentation(fake_dataset: Path) -> None:
     local = [(it["hand_points"] - it["wrist"]) @ it["hand_rotation"] for it in (plain, rotated)]
     assert torch.allclose(local[0], local[1], atol=1e-4)
     assert not torch.allclose(plain["wrist"], rotated["wrist"])
+
+
+def test_max_grasps_is_an_evenly_spaced_subset(tmp_path: Path) -> None:
+    """``max_grasps`` picks grasps across every shard (shards are category-major), not the
+    first ones; at or above the split's size it keeps them all."""
+    from fake_data import write_fake_dataset
+
+    root = write_fake_dataset(tmp_path / "d", num_train=12, queries=64, points=64,
+                              grasps_per_shard=3)
+    full = GraspShardDataset(root, "train", queries_per_grasp=0)
+    assert len(full.index) == 12
+    sub = GraspShardDataset(root, "train", queries_per_grasp=0, max_grasps=4)
+    assert sub.index == [full.index[i] for i in (0, 3, 6, 9)]
+    assert {s for s, _ in sub.index} == {s for s, _ in full.index}
+    assert GraspShardDataset(root, "train", queries_per_grasp=0, max_grasps=50).index == full.index

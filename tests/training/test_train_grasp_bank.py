@@ -230,3 +230,18 @@ def test_generator_refuses_unknown_samplers_and_a_missing_bank() -> None:
     with pytest.raises(ValueError, match="no grasp bank"):
         Generator(net, {}, config=GeneratorConfig(sampler="bank"))
     assert Generator(net, {}, config=GeneratorConfig(sampler="auto")).sampler == "gaussian"
+
+
+def test_fit_grasp_bank_max_grasps_keeps_an_evenly_spaced_subset(fake_dataset: Path) -> None:
+    """``max_grasps`` (``fit-prior --bank-max-grasps``) banks grasps 0 and 2 of the 4."""
+    from model.hand import load_hand_model
+    from training.expost import fit_grasp_bank
+
+    full, sub = _net(), _net()
+    hand = load_hand_model()
+    fit_grasp_bank(full, fake_dataset, neighbours=3, hand=hand)
+    stats = fit_grasp_bank(sub, fake_dataset, neighbours=3, hand=hand, max_grasps=2)
+    assert stats["bank_size"] == 2 and sub.bank_z.shape[0] == 2
+    # (the wrist is relative to the centroid of a per-item random cloud subset: close)
+    assert torch.allclose(sub.bank_frame, full.bank_frame[[0, 2]], atol=0.01)
+    assert torch.equal(sub.bank_hand, full.bank_hand[[0, 2]])

@@ -239,3 +239,30 @@ def test_skeleton_part_head_trains_its_joints(fake_dataset: Path, tiny_preset: P
     assert report.grasps == 2 and report.posterior_std > 0  # two grasps, two posteriors
     assert report.object_code_std != report.object_code_std  # NaN: one object, no spread
     assert 0 < report.joint_error_mm < 1000 and 0 <= report.part_accuracy_percent <= 100
+
+
+def test_init_from_a_banked_checkpoint_leaves_the_bank_out(
+        fake_dataset: Path, tiny_preset: Path, tmp_path: Path) -> None:
+    """A checkpoint with a grasp bank (a bundled file) seeds a run: the bank's buffers,
+    fitted after training, stay empty in the new network; every weight is copied."""
+    from model.checkpoint import save_checkpoint
+
+    cfg = load_config(tiny_preset)
+    cfg["model"]["decoder"].update({"hand_frame": True})
+    cfg["model"]["frame_prior"] = {"latent_dim": 4, "hidden": 16}
+    cfg["train"]["steps"] = 2
+    src = Trainer(cfg, fake_dataset, tmp_path / "src", progress=False)
+    net = src.net
+    k, p = 5, 7
+    net.set_bank(torch.randn(k, net.hand_latent_dim), torch.randn(k, 9), torch.randn(k, 4),
+                 torch.eye(3).expand(k, 3, 3).clone(), torch.randn(k, p, 3),
+                 torch.zeros(p, dtype=torch.int64), 2, hand_pose=torch.randn(k, 55))
+    save_checkpoint(tmp_path / "banked.safetensors", net, {"config": cfg})
+    warm = json.loads(json.dumps(cfg))
+    warm["train"]["init_from"] = str(tmp_path / "banked.safetensors")
+    t = Trainer(warm, fake_dataset, tmp_path / "warm", seed=3, progress=False)
+    state = t.net.state_dict()
+    assert state["bank_z"].shape[0] == 0 and state["bank_hand"].shape[0] == 0
+    assert all(torch.equal(state[n], v) for n, v in net.state_dict().items()
+               if not n.startswith("bank_"))
+    assert all(n.startswith("bank_") for n in t.init_report["missing"])

@@ -24,6 +24,9 @@ def fit_prior(
         help="Also store a grasp bank, which sampling then draws from.")] = False,
     bank_neighbours: Annotated[int, typer.Option(
         min=1, max=1024, help="Bank grasps of the most similar objects a draw screens.")] = 16,
+    bank_max_grasps: Annotated[int | None, typer.Option(
+        min=1, max=1_000_000, help="Bank at most this many training grasps, evenly spaced over "
+        "the split (each costs ~2 KB of checkpoint; default: all).")] = None,
 ) -> None:
     """Fit the sampling priors of a hand-frame field (training/expost.py): ex-post
     Gaussians over the training posteriors and, with --bank, a grasp bank."""
@@ -45,7 +48,7 @@ def fit_prior(
                                       "passes": passes, "seed": seed, **stats}
         if bank:
             bstats = fit_grasp_bank(loaded.model, data, neighbours=bank_neighbours,
-                                    progress=True)
+                                    max_grasps=bank_max_grasps, progress=True)
             meta["grasp_bank"] = {"data": str(data), **bstats}
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
