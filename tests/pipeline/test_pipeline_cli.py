@@ -101,3 +101,28 @@ def test_eval_set_overrides_generator_and_refine_settings() -> None:
     for bad in ("refine.no_such=1", "nope=1", "refine.steps", "a.b.c=1"):
         with pytest.raises(typer.BadParameter):
             _generator_config(GeneratorConfig(), [bad])
+
+
+def test_dataset_objects_max_objects_spreads_over_the_split(tiny_dataset: Path,
+                                                            tmp_path: Path) -> None:
+    """``--max-objects`` takes objects evenly spaced over the split (shards and objects are
+    stored category by category), not the first ones."""
+    import shutil
+
+    from model.pipeline.evaluation import dataset_objects
+
+    root = tmp_path / "six"
+    shutil.copytree(tiny_dataset, root)
+    manifest = json.loads((root / "manifest.json").read_text())
+    entry = manifest["objects"][0]
+    manifest["objects"] = [dict(entry, id=f"sphere-{i}") for i in range(6)]
+    for i in range(1, 6):
+        shutil.copy(root / "objects" / "sphere-0.npz", root / "objects" / f"sphere-{i}.npz")
+    with np.load(root / "shards" / "test-00000.npz") as npz:
+        arrays = {k: npz[k][:1].repeat(6, axis=0) for k in npz.files}
+    arrays["object_index"] = np.arange(6, dtype=np.int32)
+    np.savez(root / "shards" / "test-00000.npz", **arrays)
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    assert [o.object_id for o in dataset_objects(root, "test", 3)] == ["sphere-0", "sphere-2",
+                                                                  "sphere-4"]
+    assert len(dataset_objects(root, "test")) == 6
