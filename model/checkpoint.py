@@ -158,6 +158,17 @@ def flush_subnormal_weights(model: torch.nn.Module) -> int:
                         if bool(dead.any()):
                             v[dead] = keep[dead]
                             g[dead] = 0.0
+                if v is not None and g is not None and v.shape == weight.shape:
+                    # A row of v so small that |v|^2 underflows in fp32 (a dead unit; the
+                    # session-12 run: |v| 1.5e-24, g 7e-39) gives 0/0 = NaN: rescale it to
+                    # unit norm (same direction and effective weight); zero a subnormal g.
+                    norm = v.double().reshape(len(v), -1).norm(dim=1)
+                    small = (norm > 0) & (norm < 1e-15)
+                    if bool(small.any()):
+                        count += int(small.sum())
+                        shape = (-1,) + (1,) * (v.dim() - 1)
+                        v[small] = (v[small].double() / norm[small].reshape(shape)).to(v.dtype)
+                    g[g.abs() < tiny] = 0.0
             for _name, param in module.named_parameters(recurse=False):
                 if param.is_floating_point():
                     mask = (param.abs() < torch.finfo(param.dtype).tiny) & (param != 0)

@@ -111,3 +111,24 @@ def test_flush_subnormal_weights_keeps_outputs_and_never_makes_nan() -> None:
     assert not ((w.abs() < tiny) & (w != 0)).any()
     assert not ((plain.weight.abs() < tiny) & (plain.weight != 0)).any()
     assert torch.allclose(before, after, atol=1e-30, rtol=0)
+
+
+def test_flush_rescues_a_weight_norm_row_whose_norm_underflows() -> None:
+    """A dead unit whose direction row is ~1e-24 (|v|^2 underflows in fp32: 0/0 = NaN) and
+    whose gain is subnormal (found in the session-12 run) decodes finite after the flush;
+    the other rows are unchanged."""
+    from torch.nn.utils.parametrizations import weight_norm
+
+    from model.checkpoint import flush_subnormal_weights
+
+    torch.manual_seed(0)
+    lin = weight_norm(torch.nn.Linear(4, 3))
+    with torch.no_grad():
+        lin.parametrizations.weight.original1[1] = 1.5e-24
+        lin.parametrizations.weight.original0[1] = 7.4e-39
+    before = lin.weight.detach().clone()
+    assert not torch.isfinite(before[1]).all()
+    flush_subnormal_weights(lin)
+    after = lin.weight.detach()
+    assert torch.isfinite(after).all() and torch.equal(after[1], torch.zeros(4))
+    assert torch.allclose(after[[0, 2]], before[[0, 2]])
