@@ -25,7 +25,7 @@ graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v7/last.safetensors" --data "$
 #     The v1.4 file was made from the bundled v1.3 file (same weights as step 2b's output).
 graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v7/final.safetensors" --data "$DATA" \
   --out "$RUNS/gf-grasp-v7/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 --threads 1
-# 2d. gf-grasp-v1 v1.5 (bundled, session 10): v1.3's recipe retrained with a leaky object
+# 2d. gf-grasp-v1 v1.5 (bundled in session 10, replaced by v1.6): v1.3's recipe retrained with a leaky object
 #     encoder (gf-grasp-cpu-frame5; v1.3's ReLU encoder had died: one code for every cloud),
 #     warm-started from step 2's file, 4,000 steps (75 min on 1 thread next to evaluations);
 #     then the sampling prior and the grasp bank (with the hands' poses, for the optional
@@ -36,10 +36,24 @@ graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v8/last.safetensors" --data "$
   --out "$RUNS/gf-grasp-v8/final.safetensors" --passes 2 --temperature 0.7 --threads 1
 graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v8/final.safetensors" --data "$DATA" \
   --out "$RUNS/gf-grasp-v8/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 --threads 1
+# 2e. gf-grasp-v1 v1.6 (session 12): the default dataset (its build: docs/DATASET.md), preset
+#     gf-grasp-cpu-frame6 (frame5 with a 10x joint weight), warm-started from step 2d's file
+#     (v1.5), 3,200 steps (40.4 min on 2 threads, bundled); then the sampling prior (one pass over
+#     the 9,179 training grasps) and a grasp bank of 6,000 of them, evenly spaced (a bank of
+#     all 9,179 would put the file over 25 MB).
+DEFAULT=${DEFAULT:-/work/data/default}
+graspfield data build --preset default --out "$DEFAULT" --workers 2
+graspfield train --config gf-grasp-cpu-frame6 --data "$DEFAULT" --out "$RUNS/gf-grasp-v10" --bf16 --threads 2 \
+  --steps 3200 --set train.init_from="$RUNS/gf-grasp-v8/bank.safetensors"
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v10/last.safetensors" --data "$DEFAULT" \
+  --out "$RUNS/gf-grasp-v10/final.safetensors" --passes 1 --temperature 0.7 --threads 2
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v10/final.safetensors" --data "$DEFAULT" \
+  --out "$RUNS/gf-grasp-v10/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 \
+  --bank-max-grasps 6000 --threads 2
 # 3. the paper's baseline (parameter regression), 9 min
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
   --steps 600 --set losses.kl.weight=1e-4
-cp "$RUNS/gf-grasp-v8/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
+cp "$RUNS/gf-grasp-v10/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (issue 7; docs/MODEL_CARD.md, gf-recon): 16 extra
