@@ -158,7 +158,6 @@ def flush_subnormal_weights(model: torch.nn.Module) -> int:
                         if bool(dead.any()):
                             v[dead] = keep[dead]
                             g[dead] = 0.0
-                if v is not None and g is not None and v.shape == weight.shape:
                     # A row of v so small that |v|^2 underflows in fp32 (a dead unit; the
                     # session-12 run: |v| 1.5e-24, g 7e-39) gives 0/0 = NaN: rescale it to
                     # unit norm (same direction and effective weight); zero a subnormal g.

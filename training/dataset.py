@@ -101,6 +101,16 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
     return Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
 
 
+def evenly_spaced(items: list, count: int | None) -> list:
+    """``count`` items evenly spaced over ``items`` (starting with the first), or all of them
+    when ``count`` is None or not smaller. Splits are stored category by category, so the
+    first ``count`` would cover only the first categories."""
+    if count is None or count >= len(items):
+        return list(items)
+    m = max(int(count), 0)
+    return [items[i] for i in (np.arange(m) * len(items)) // max(m, 1)]
+
+
 class GraspShardDataset(Dataset):
     """Grasps of one split, one item per grasp, in the GF frame.
 
@@ -176,10 +186,7 @@ class GraspShardDataset(Dataset):
             with np.load(path, allow_pickle=False) as npz:
                 count = int(npz["object_index"].shape[0])
             index += [(s, g) for g in range(count)]
-        if max_grasps is not None and max_grasps < len(index):
-            m = max(int(max_grasps), 0)
-            index = [index[i] for i in (np.arange(m) * len(index)) // max(m, 1)]
-        self.index = index
+        self.index = evenly_spaced(index, max_grasps)
         self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
 
     def __len__(self) -> int:

@@ -269,7 +269,7 @@ def dataset_objects(root: str | Path, split: str = "test", max_objects: int | No
 
     ``max_objects`` picks that many evenly spaced over the split's objects (they are stored
     category by category, so the first ones would be the first categories only)."""
-    from training.dataset import read_shard, shard_paths
+    from training.dataset import evenly_spaced, read_shard, shard_paths
 
     root = Path(root)
     manifest = json.loads((root / "manifest.json").read_text())
@@ -281,12 +281,8 @@ def dataset_objects(root: str | Path, split: str = "test", max_objects: int | No
         for g, index in enumerate(np.asarray(arrays["object_index"])):
             gt.setdefault(int(index), []).append(
                 {k: np.asarray(arrays[k][g], np.float32) for k in keys[:4]})
-    order = sorted(gt)
-    if max_objects is not None and max_objects < len(order):
-        m = max(int(max_objects), 0)
-        order = [order[i] for i in (np.arange(m) * len(order)) // max(m, 1)]
     objects = []
-    for index in order:
+    for index in evenly_spaced(sorted(gt), max_objects):
         with np.load(root / "objects" / f"{ids[index]}.npz", allow_pickle=False) as data:
             vertices, faces = np.asarray(data["vertices"], np.float64), np.asarray(data["faces"])
         grasps = gt[index] if gt_per_object is None else gt[index][:gt_per_object]
