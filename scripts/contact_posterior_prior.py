@@ -62,7 +62,8 @@ def main() -> None:
                                       for t in trees]))]
             frame = (item["hand_rotation"][None], item["wrist"][None])
             latents = {
-                "posterior": net.posterior_latent(cloud[None], item["hand_points"][None], frame)[0],
+                "posterior": net.posterior_latent(cloud[None], item["hand_points"][None], frame,
+                                                  item["joints"][None])[0],
                 "prior": net.sample_latent(net.encode_object(cloud[None]), 1, n)[0],
             }
             bounds = meshing_bounds(cloud.numpy())

@@ -73,7 +73,7 @@ def posterior_means(net: Any, data: Path, passes: int = 2, seed: int = 0,
         for batch in DataLoader(ds, batch_size=batch_size, shuffle=False):
             frame = (batch["hand_rotation"], batch["wrist"])
             code = net.encode_object(batch["object_points"])
-            mu, _ = net.encode(batch["object_points"], batch["hand_points"], frame)
+            mu, _ = net.encode(batch["object_points"], batch["hand_points"], frame, batch["joints"])
             fmu, _ = net.frame_prior.encode(frame_vector(*frame), code)
             zs.append(mu.float())
             us.append(fmu.float())
@@ -134,7 +134,8 @@ def fit_grasp_bank(net: Any, data: Path, neighbours: int = 16, max_grasps: int |
     start = 0
     for batch in DataLoader(ds, batch_size=batch_size, shuffle=False):
         rot, wrist = batch["hand_rotation"], batch["wrist"]
-        mu, _ = net.encode(batch["object_points"], batch["hand_points"], (rot, wrist))
+        mu, _ = net.encode(batch["object_points"], batch["hand_points"], (rot, wrist),
+                           batch["joints"])
         for b in range(len(mu)):
             cloud_m = batch["object_points"][b].double().numpy() / GF_SCALE
             desc, axes = shape_descriptor(cloud_m)

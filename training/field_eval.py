@@ -73,7 +73,8 @@ def evaluate_field(checkpoint: Path, data: Path, split: str = "test", max_grasps
             item = ds[i]
             obj = item["object_points"][None]
             frame = (item["hand_rotation"][None], item["wrist"][None]) if has_frame else None
-            latent = net.posterior_latent(obj, item["hand_points"][None], frame)
+            joints = item["joints"][None] if "joints" in item else None
+            latent = net.posterior_latent(obj, item["hand_points"][None], frame, joints)
             hand_means.append(latent[0, :net.hand_latent_dim])
             out = net.decode(item["query_points"][None], latent)
             if "hand_joints" in out and frame is not None:

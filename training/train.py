@@ -258,7 +258,7 @@ class Trainer:
                 frame = (batch["hand_rotation"], batch["wrist"]) if "wrist" in batch else None
                 queries, free_weight = self._with_free_space(batch)
                 out = model(batch["object_points"], batch["hand_points"], queries,
-                            sample_posterior=train, frame=frame)
+                            sample_posterior=train, frame=frame, joints=batch.get("joints"))
         out = {k: v.float() for k, v in out.items()}
         if free_weight is not None:
             q = batch["query_points"].shape[1]

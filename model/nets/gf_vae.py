@@ -73,8 +73,10 @@ class GraspingFieldVAE(nn.Module):
         self.object_encoder = ResnetPointnet(
             object_dim, hidden, num_blocks=blocks,
             final_activation=str(encoder.get("final_activation", "relu")))
+        skeleton = bool(encoder.get("skeleton", False))
         self.hand_encoder = HandEncoder(hand_latent_dim, object_dim, hidden, num_blocks=blocks,
-                                        log_std_offset=float(encoder.get("log_std_offset", 0.0)))
+                                        log_std_offset=float(encoder.get("log_std_offset", 0.0)),
+                                        skeleton=skeleton)
         self.decoder = build_decoder(self.latent_dim, decoder,
                                      hand_frame=hand_latent_dim if self.has_frame else None)
         if self.has_frame:
@@ -192,8 +194,15 @@ class GraspingFieldVAE(nn.Module):
         """
         return self.object_encoder(object_points)
 
+    @property
+    def reads_skeleton(self) -> bool:
+        """Whether the hand encoder also reads the true hand keypoints (``encoder.skeleton``;
+        :meth:`encode`, :meth:`posterior_latent` and :meth:`forward` then need ``joints``)."""
+        return self.hand_encoder.reads_skeleton
+
     def encode(
-        self, object_points: torch.Tensor, hand_points: torch.Tensor, frame: Frame | None = None
+        self, object_points: torch.Tensor, hand_points: torch.Tensor, frame: Frame | None = None,
+        joints: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Hand posterior given both point clouds.
 
@@ -203,29 +212,42 @@ class GraspingFieldVAE(nn.Module):
         frame : (R (B, 3, 3), wrist (B, 3) GF units)
             The hand's root frame; required by hand-frame fields (the hand points are
             encoded in it), ignored otherwise.
+        joints : (B, 21, 3) float, GF frame, optional
+            The hand's 21 keypoints (MANO order, then the fingertips); required iff
+            :attr:`reads_skeleton`, ignored otherwise. Moved into the hand frame like the
+            points.
 
         Returns
         -------
         mu, log_std : (B, hand_latent_dim) float each
         """
-        return self._encode_hand(hand_points, self.encode_object(object_points), frame)
+        return self._encode_hand(hand_points, self.encode_object(object_points), frame, joints)
 
     def _encode_hand(self, hand_points: torch.Tensor, object_code: torch.Tensor,
-                     frame: Frame | None) -> tuple[torch.Tensor, torch.Tensor]:
+                     frame: Frame | None, joints: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.reads_skeleton and joints is None:
+            raise ValueError("this field's hand encoder also reads the hand skeleton "
+                             "(encoder.skeleton): pass joints of shape (B, 21, 3)")
+        if not self.reads_skeleton:
+            joints = None
         if self.has_frame:
             if frame is None:
                 raise ValueError("a hand-frame field needs the hand frame (R, wrist) to encode")
             hand_points = to_hand_frame(hand_points, frame[0], frame[1])
-        return self.hand_encoder(hand_points, object_code)
+            if joints is not None:
+                joints = to_hand_frame(joints, frame[0], frame[1])
+        return self.hand_encoder(hand_points, object_code, joints)
 
     def posterior_latent(self, object_points: torch.Tensor, hand_points: torch.Tensor,
-                         frame: Frame | None = None) -> torch.Tensor:
+                         frame: Frame | None = None,
+                         joints: torch.Tensor | None = None) -> torch.Tensor:
         """Decoder latent of the posterior mean (reconstruction of a known grasp).
 
         Same inputs as :meth:`encode`; returns (B, latent_dim).
         """
         code = self.encode_object(object_points)
-        mu, _ = self._encode_hand(hand_points, code, frame)
+        mu, _ = self._encode_hand(hand_points, code, frame, joints)
         return self._latent(mu, code, frame)
 
     def _latent(self, z: torch.Tensor, code: torch.Tensor, frame: Frame | None) -> torch.Tensor:
@@ -290,6 +312,7 @@ class GraspingFieldVAE(nn.Module):
         query_points: torch.Tensor,
         sample_posterior: bool = True,
         frame: Frame | None = None,
+        joints: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Training pass: encode both clouds, reparameterise, decode.
 
@@ -301,6 +324,8 @@ class GraspingFieldVAE(nn.Module):
             Draw ``z = mu + exp(log_std) * eps`` (global torch RNG); False uses ``mu``.
         frame : (R (B, 3, 3), wrist (B, 3) GF units), optional
             The true hand frame; required by hand-frame fields.
+        joints : (B, 21, 3) float, GF frame, optional
+            The true keypoints; required iff :attr:`reads_skeleton`.
 
         Returns
         -------
@@ -311,7 +336,7 @@ class GraspingFieldVAE(nn.Module):
             ``frame_mu``, ``frame_log_std``.
         """
         object_code = self.encode_object(object_points)
-        mu, log_std = self._encode_hand(hand_points, object_code, frame)
+        mu, log_std = self._encode_hand(hand_points, object_code, frame, joints)
         z = mu + torch.exp(log_std) * torch.randn_like(mu) if sample_posterior else mu
         out = dict(self.decode(query_points, self._latent(z, object_code, frame)))
         out["mu"] = mu

@@ -14,6 +14,8 @@ from torch import nn
 
 FINAL_ACTIVATIONS = ("relu", "leaky_relu")
 LEAKY_SLOPE = 0.1
+NUM_SKELETON_JOINTS = 21
+SKELETON_HIDDEN = 256
 
 
 class ResnetBlockFC(nn.Module):
@@ -141,19 +143,39 @@ class HandEncoder(nn.Module):
         Added to the raw log-std output. 0 starts the posterior at std ≈ 1, whose noise
         hides ``mu`` from the decoder for the first hundreds of steps; −3 (std ≈ 0.05)
         lets a short run use the latent from the start (measured: docs/MODEL_CARD.md).
+    skeleton : bool
+        Also read the true hand skeleton (the 21 keypoints, in the frame of the points),
+        as GrabNet's encoder reads the MANO parameters next to the object: an MLP of the
+        63 coordinates whose output is added to the point-cloud encoder's. Its last layer
+        starts at zero, so a network warm-started from one without it computes the same
+        posterior at step 0. Off in the paper (point cloud only).
     """
 
     def __init__(self, latent_dim: int, object_dim: int, hidden_dim: int, num_blocks: int = 5,
-                 log_std_offset: float = 0.0):
+                 log_std_offset: float = 0.0, skeleton: bool = False):
         super().__init__()
         self.latent_dim = latent_dim
         self.log_std_offset = float(log_std_offset)
         self.net = ResnetPointnet(
             c_dim=2 * latent_dim, hidden_dim=hidden_dim, cond_dim=object_dim, num_blocks=num_blocks
         )
+        self.skeleton_net: nn.Module | None = None
+        if skeleton:
+            last = nn.Linear(SKELETON_HIDDEN, 2 * latent_dim)
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
+            self.skeleton_net = nn.Sequential(
+                nn.Linear(3 * NUM_SKELETON_JOINTS, SKELETON_HIDDEN), nn.ReLU(),
+                nn.Linear(SKELETON_HIDDEN, SKELETON_HIDDEN), nn.ReLU(), last)
+
+    @property
+    def reads_skeleton(self) -> bool:
+        """Whether :meth:`forward` needs ``joints``."""
+        return self.skeleton_net is not None
 
     def forward(
-        self, hand_points: torch.Tensor, object_code: torch.Tensor
+        self, hand_points: torch.Tensor, object_code: torch.Tensor,
+        joints: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Posterior parameters.
 
@@ -161,10 +183,21 @@ class HandEncoder(nn.Module):
         ----------
         hand_points : (B, N, 3) float, GF frame
         object_code : (B, object_dim) float
+        joints : (B, 21, 3) float, optional
+            The hand's keypoints in the frame of ``hand_points`` (GF units); required
+            iff the encoder was built with ``skeleton``, ignored otherwise.
 
         Returns
         -------
         mu, log_std : (B, latent_dim) float each
         """
         out = self.net(hand_points, object_code)
+        if self.skeleton_net is not None:
+            if joints is None:
+                raise ValueError("this hand encoder also reads the hand skeleton: pass joints "
+                                 f"of shape (B, {NUM_SKELETON_JOINTS}, 3)")
+            if joints.shape != (hand_points.shape[0], NUM_SKELETON_JOINTS, 3):
+                raise ValueError(f"joints must be (B, {NUM_SKELETON_JOINTS}, 3) with B = "
+                                 f"{hand_points.shape[0]}, got {tuple(joints.shape)}")
+            out = out + self.skeleton_net(joints.reshape(joints.shape[0], -1).to(out.dtype))
         return out[:, : self.latent_dim], out[:, self.latent_dim :] + self.log_std_offset

@@ -266,3 +266,59 @@ def test_init_from_a_banked_checkpoint_leaves_the_bank_out(
     assert all(torch.equal(state[n], v) for n, v in net.state_dict().items()
                if not n.startswith("bank_"))
     assert all(n.startswith("bank_") for n in t.init_report["missing"])
+
+
+def test_skeleton_encoder_warm_starts_unchanged_and_its_posteriors_need_the_joints(
+        fake_dataset: Path, tiny_preset: Path, tmp_path: Path) -> None:
+    """``encoder.skeleton``: warm-started from a run without it, the posterior is the same
+    at step 0 (the skeleton MLP's last layer starts at zero); training moves it; fit-prior,
+    the grasp bank and eval-field pass the dataset's keypoints; a posterior without them
+    is refused with a clear message."""
+    import pytest
+
+    from model.hand import load_hand_model
+    from training.dataset import GraspShardDataset
+    from training.expost import fit_expost_prior, fit_grasp_bank
+    from training.field_eval import evaluate_field
+
+    cfg = load_config(tiny_preset)
+    cfg["model"]["decoder"].update({"hand_frame": True, "part_joints": True, "part_hidden": 16})
+    cfg["model"]["frame_prior"] = {"latent_dim": 4, "hidden": 16}
+    cfg["train"]["steps"] = 2
+    Trainer(cfg, fake_dataset, tmp_path / "src", progress=False).fit()
+    warm = json.loads(json.dumps(cfg))
+    warm["model"]["encoder"]["skeleton"] = True
+    warm["train"].update({"init_from": str(tmp_path / "src" / "last.safetensors"),
+                          "steps": 6, "lr": 3e-3})
+    t = Trainer(warm, fake_dataset, tmp_path / "warm", progress=False)
+    assert t.init_report["missing"] and all(
+        ".skeleton_net." in k or k.startswith("bank_") for k in t.init_report["missing"])
+    ds = GraspShardDataset(fake_dataset, "val", queries_per_grasp=0, object_points=256,
+                           hand_points=256, with_frame=True)
+    item = {k: v[None] for k, v in ds[0].items()}
+    frame = (item["hand_rotation"], item["wrist"])
+    src = load_checkpoint(tmp_path / "src" / "last.safetensors").model.eval()
+    t.net.eval()
+    with torch.no_grad():
+        before = t.net.posterior_latent(item["object_points"], item["hand_points"], frame,
+                                        item["joints"])
+        assert torch.equal(before, src.posterior_latent(item["object_points"],
+                                                         item["hand_points"], frame))
+    with pytest.raises(ValueError, match="skeleton"):
+        t.net.posterior_latent(item["object_points"], item["hand_points"], frame)
+    t.fit()
+    net = load_checkpoint(tmp_path / "warm" / "last.safetensors").model.eval()
+    assert net.reads_skeleton
+    with torch.no_grad():
+        after = net.posterior_latent(item["object_points"], item["hand_points"], frame,
+                                     item["joints"])
+        moved = net.posterior_latent(item["object_points"], item["hand_points"], frame,
+                                     item["joints"] * 1.2)
+    assert not torch.equal(after, before) and not torch.equal(after, moved)
+    fit_expost_prior(net, fake_dataset, passes=1)
+    stats = fit_grasp_bank(net, fake_dataset, neighbours=2, vertex_stride=16,
+                           hand=load_hand_model())
+    assert stats["bank_size"] == 4 and net.has_bank
+    report = evaluate_field(tmp_path / "warm" / "last.safetensors", fake_dataset, split="val",
+                            max_grasps=2, draws_per_object=1, max_objects=1, resolution=24)
+    assert report.grasps == 2 and 0 < report.joint_error_mm < 1000
