@@ -50,10 +50,25 @@ graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v10/last.safetensors" --data "
 graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v10/final.safetensors" --data "$DEFAULT" \
   --out "$RUNS/gf-grasp-v10/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 \
   --bank-max-grasps 6000 --threads 2
+# 2f. gf-grasp-v1 v1.7 (session 13, bundled): preset gf-grasp-cpu-frame7 (frame6 + a hand encoder
+#     that also reads the true skeleton), warm-started from step 2e's file (v1.6), 3,200 steps;
+#     that run's ReLU skeleton MLP died (docs/MODEL_CARD.md), so its weights were restarted with
+#     a fresh leaky MLP (last layer zero: the same field) and trained 1,600 more steps (22 min on
+#     2 threads), then the sampling prior and the bank as in 2e.
+graspfield train --config gf-grasp-cpu-frame7 --data "$DEFAULT" --out "$RUNS/gf-grasp-v11" --bf16 --threads 2 \
+  --steps 3200 --set train.init_from="$RUNS/gf-grasp-v10/bank.safetensors"
+python scripts/reset_skeleton.py "$RUNS/gf-grasp-v11/last.safetensors" "$RUNS/gf-grasp-v11/reskel.safetensors"
+graspfield train --config gf-grasp-cpu-frame7 --data "$DEFAULT" --out "$RUNS/gf-grasp-v12" --bf16 --threads 2 \
+  --steps 1600 --set train.init_from="$RUNS/gf-grasp-v11/reskel.safetensors"
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v12/last.safetensors" --data "$DEFAULT" \
+  --out "$RUNS/gf-grasp-v12/final.safetensors" --passes 1 --temperature 0.7 --threads 2
+graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v12/final.safetensors" --data "$DEFAULT" \
+  --out "$RUNS/gf-grasp-v12/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 \
+  --bank-max-grasps 6000 --threads 2
 # 3. the paper's baseline (parameter regression), 9 min
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
   --steps 600 --set losses.kl.weight=1e-4
-cp "$RUNS/gf-grasp-v10/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
+cp "$RUNS/gf-grasp-v12/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (issue 7; docs/MODEL_CARD.md, gf-recon): 16 extra

@@ -164,9 +164,24 @@ class HandEncoder(nn.Module):
             last = nn.Linear(SKELETON_HIDDEN, 2 * latent_dim)
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
+            # Leaky: with ReLUs the whole second layer died within 2,000 steps of the first
+            # run (session 13: 0 of 256 units alive, a constant output, so no skeleton
+            # information reached the latent), as the object encoder's last ReLU did in v1.3.
             self.skeleton_net = nn.Sequential(
-                nn.Linear(3 * NUM_SKELETON_JOINTS, SKELETON_HIDDEN), nn.ReLU(),
-                nn.Linear(SKELETON_HIDDEN, SKELETON_HIDDEN), nn.ReLU(), last)
+                nn.Linear(3 * NUM_SKELETON_JOINTS, SKELETON_HIDDEN), nn.LeakyReLU(LEAKY_SLOPE),
+                nn.Linear(SKELETON_HIDDEN, SKELETON_HIDDEN), nn.LeakyReLU(LEAKY_SLOPE), last)
+
+    def reset_skeleton(self) -> None:
+        """Re-initialise the skeleton MLP (global torch RNG) with its last layer at zero,
+        so the posterior is the point-cloud encoder's alone again: a restart for an MLP
+        whose units died. Needs ``skeleton``."""
+        if self.skeleton_net is None:
+            raise ValueError("this hand encoder has no skeleton MLP (encoder.skeleton: false)")
+        layers = [m for m in self.skeleton_net if isinstance(m, nn.Linear)]
+        for layer in layers:
+            layer.reset_parameters()
+        nn.init.zeros_(layers[-1].weight)
+        nn.init.zeros_(layers[-1].bias)
 
     @property
     def reads_skeleton(self) -> bool:

@@ -322,3 +322,26 @@ def test_skeleton_encoder_warm_starts_unchanged_and_its_posteriors_need_the_join
     report = evaluate_field(tmp_path / "warm" / "last.safetensors", fake_dataset, split="val",
                             max_grasps=2, draws_per_object=1, max_objects=1, resolution=24)
     assert report.grasps == 2 and 0 < report.joint_error_mm < 1000
+
+
+def test_reset_skeleton_restores_the_point_cloud_posterior() -> None:
+    """``HandEncoder.reset_skeleton``: after a restart the skeleton MLP adds nothing (its
+    last layer is zero), whatever its weights were; an encoder without one refuses."""
+    import pytest
+
+    from model.nets.pointnet import HandEncoder
+
+    torch.manual_seed(0)
+    enc = HandEncoder(8, 4, 16, num_blocks=2, skeleton=True)
+    with torch.no_grad():
+        for p in enc.skeleton_net.parameters():
+            p.normal_()
+    pts, code, joints = torch.randn(2, 32, 3), torch.randn(2, 4), torch.randn(2, 21, 3)
+    plain = enc.net(pts, code)
+    mu, _ = enc(pts, code, joints)
+    assert not torch.allclose(mu, plain[:, :8])
+    enc.reset_skeleton()
+    mu, _ = enc(pts, code, joints)
+    assert torch.equal(mu, plain[:, :8])
+    with pytest.raises(ValueError, match="no skeleton"):
+        HandEncoder(8, 4, 16, num_blocks=2).reset_skeleton()
