@@ -42,14 +42,19 @@ graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v8/final.safetensors" --data "
 #     the 9,179 training grasps) and a grasp bank of 6,000 of them, evenly spaced (a bank of
 #     all 9,179 would put the file over 25 MB).
 DEFAULT=${DEFAULT:-/work/data/default}
+# The sampling prior (one pass over the default training grasps) and a bank of 6,000 of them
+# (evenly spaced; all 9,179 would put the file over 25 MB): RUN/last -> RUN/final -> RUN/bank.
+default_prior_and_bank() {
+  graspfield fit-prior --checkpoint "$1/last.safetensors" --data "$DEFAULT" \
+    --out "$1/final.safetensors" --passes 1 --temperature 0.7 --threads 2
+  graspfield fit-prior --checkpoint "$1/final.safetensors" --data "$DEFAULT" \
+    --out "$1/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 \
+    --bank-max-grasps 6000 --threads 2
+}
 graspfield data build --preset default --out "$DEFAULT" --workers 2
 graspfield train --config gf-grasp-cpu-frame6 --data "$DEFAULT" --out "$RUNS/gf-grasp-v10" --bf16 --threads 2 \
   --steps 3200 --set train.init_from="$RUNS/gf-grasp-v8/bank.safetensors"
-graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v10/last.safetensors" --data "$DEFAULT" \
-  --out "$RUNS/gf-grasp-v10/final.safetensors" --passes 1 --temperature 0.7 --threads 2
-graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v10/final.safetensors" --data "$DEFAULT" \
-  --out "$RUNS/gf-grasp-v10/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 \
-  --bank-max-grasps 6000 --threads 2
+default_prior_and_bank "$RUNS/gf-grasp-v10"
 # 2f. gf-grasp-v1 v1.7 (session 13, bundled): preset gf-grasp-cpu-frame7 (frame6 + a hand encoder
 #     that also reads the true skeleton), warm-started from step 2e's file (v1.6), 3,200 steps;
 #     that run's ReLU skeleton MLP died (docs/MODEL_CARD.md), so its weights were restarted with
@@ -60,11 +65,7 @@ graspfield train --config gf-grasp-cpu-frame7 --data "$DEFAULT" --out "$RUNS/gf-
 python scripts/reset_skeleton.py "$RUNS/gf-grasp-v11/last.safetensors" "$RUNS/gf-grasp-v11/reskel.safetensors"
 graspfield train --config gf-grasp-cpu-frame7 --data "$DEFAULT" --out "$RUNS/gf-grasp-v12" --bf16 --threads 2 \
   --steps 1600 --set train.init_from="$RUNS/gf-grasp-v11/reskel.safetensors"
-graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v12/last.safetensors" --data "$DEFAULT" \
-  --out "$RUNS/gf-grasp-v12/final.safetensors" --passes 1 --temperature 0.7 --threads 2
-graspfield fit-prior --checkpoint "$RUNS/gf-grasp-v12/final.safetensors" --data "$DEFAULT" \
-  --out "$RUNS/gf-grasp-v12/bank.safetensors" --no-gaussian --bank --bank-neighbours 16 \
-  --bank-max-grasps 6000 --threads 2
+default_prior_and_bank "$RUNS/gf-grasp-v12"
 # 3. the paper's baseline (parameter regression), 9 min
 graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
   --steps 600 --set losses.kl.weight=1e-4
