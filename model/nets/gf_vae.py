@@ -226,11 +226,8 @@ class GraspingFieldVAE(nn.Module):
     def _encode_hand(self, hand_points: torch.Tensor, object_code: torch.Tensor,
                      frame: Frame | None, joints: torch.Tensor | None = None
                      ) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.reads_skeleton and joints is None:
-            raise ValueError("this field's hand encoder also reads the hand skeleton "
-                             "(encoder.skeleton): pass joints of shape (B, 21, 3)")
         if not self.reads_skeleton:
-            joints = None
+            joints = None  # ignored (the hand encoder refuses a missing one when it reads it)
         if self.has_frame:
             if frame is None:
                 raise ValueError("a hand-frame field needs the hand frame (R, wrist) to encode")

@@ -161,15 +161,20 @@ class HandEncoder(nn.Module):
         )
         self.skeleton_net: nn.Module | None = None
         if skeleton:
-            last = nn.Linear(SKELETON_HIDDEN, 2 * latent_dim)
-            nn.init.zeros_(last.weight)
-            nn.init.zeros_(last.bias)
             # Leaky: with ReLUs the whole second layer died within 2,000 steps of the first
             # run (session 13: 0 of 256 units alive, a constant output, so no skeleton
             # information reached the latent), as the object encoder's last ReLU did in v1.3.
             self.skeleton_net = nn.Sequential(
                 nn.Linear(3 * NUM_SKELETON_JOINTS, SKELETON_HIDDEN), nn.LeakyReLU(LEAKY_SLOPE),
-                nn.Linear(SKELETON_HIDDEN, SKELETON_HIDDEN), nn.LeakyReLU(LEAKY_SLOPE), last)
+                nn.Linear(SKELETON_HIDDEN, SKELETON_HIDDEN), nn.LeakyReLU(LEAKY_SLOPE),
+                nn.Linear(SKELETON_HIDDEN, 2 * latent_dim))
+            self._zero_skeleton_output()
+
+    def _zero_skeleton_output(self) -> None:
+        assert self.skeleton_net is not None
+        last = self.skeleton_net[-1]
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
 
     def reset_skeleton(self) -> None:
         """Re-initialise the skeleton MLP (global torch RNG) with its last layer at zero,
@@ -177,11 +182,10 @@ class HandEncoder(nn.Module):
         whose units died. Needs ``skeleton``."""
         if self.skeleton_net is None:
             raise ValueError("this hand encoder has no skeleton MLP (encoder.skeleton: false)")
-        layers = [m for m in self.skeleton_net if isinstance(m, nn.Linear)]
-        for layer in layers:
-            layer.reset_parameters()
-        nn.init.zeros_(layers[-1].weight)
-        nn.init.zeros_(layers[-1].bias)
+        for layer in self.skeleton_net:
+            if isinstance(layer, nn.Linear):
+                layer.reset_parameters()
+        self._zero_skeleton_output()
 
     @property
     def reads_skeleton(self) -> bool:
@@ -209,8 +213,9 @@ class HandEncoder(nn.Module):
         out = self.net(hand_points, object_code)
         if self.skeleton_net is not None:
             if joints is None:
-                raise ValueError("this hand encoder also reads the hand skeleton: pass joints "
-                                 f"of shape (B, {NUM_SKELETON_JOINTS}, 3)")
+                raise ValueError("this hand encoder also reads the hand skeleton "
+                                 "(encoder.skeleton): pass joints of shape "
+                                 f"(B, {NUM_SKELETON_JOINTS}, 3)")
             if joints.shape != (hand_points.shape[0], NUM_SKELETON_JOINTS, 3):
                 raise ValueError(f"joints must be (B, {NUM_SKELETON_JOINTS}, 3) with B = "
                                  f"{hand_points.shape[0]}, got {tuple(joints.shape)}")
