@@ -66,12 +66,13 @@ python scripts/reset_skeleton.py "$RUNS/gf-grasp-v11/last.safetensors" "$RUNS/gf
 graspfield train --config gf-grasp-cpu-frame7 --data "$DEFAULT" --out "$RUNS/gf-grasp-v12" --bf16 --threads 2 \
   --steps 1600 --set train.init_from="$RUNS/gf-grasp-v11/reskel.safetensors"
 default_prior_and_bank "$RUNS/gf-grasp-v12"
-# 3. the paper's baseline (parameter regression), 9 min
-graspfield train --config baseline-cpu --data "$DATA" --out "$RUNS/baseline-v1" --bf16 --threads 1 \
+# 3. the paper's baseline (parameter regression) on the default dataset (session 14), 5.5 min on
+#    2 threads. (Sessions 2-13 bundled runs/baseline-v1: the same command on "$DATA", the small set.)
+graspfield train --config baseline-cpu --data "$DEFAULT" --out "$RUNS/baseline-v2" --bf16 --threads 2 \
   --steps 600 --set losses.kl.weight=1e-4
 cp "$RUNS/gf-grasp-v12/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
-cp "$RUNS/baseline-v1/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
+cp "$RUNS/baseline-v2/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
 # 4. single-image reconstruction gf-recon-v1 (issue 7; docs/MODEL_CARD.md, gf-recon): 16 extra
 #    random views per training grasp (~6 min), then GF+L in two stages on one torch thread:
 #    stage 1 the views preset with a joint head (4,000 of an 11,000-step schedule, ~14 min),

@@ -52,6 +52,10 @@ Field = Callable[[NDArray[np.float32]], ArrayLike]
 """A field: ``(n, 3)`` float32 points -> ``(n,)`` values, negative inside."""
 
 MIN_INITIAL_RESOLUTION = 32
+
+UNFILLED = 1.0e3
+"""Value above ``level`` given to never-evaluated grid points of the last stage (see
+``_adaptive_grid``'s ``fill``)."""
 """Coarsest allowed adaptive start grid (cells per axis); coarser grids lose thin parts."""
 
 # Lower-corner offsets of a cell's 8 corners and of the 27 points of its 2×2×2 split.
@@ -176,10 +180,23 @@ def _evaluate_new(
     flat = flat[~known.reshape(-1)[flat]]  # drop known points before sorting (most are)
     if len(flat) == 0:
         return
-    flat = np.unique(flat)
+    flat = _sorted_unique(flat)
     new = np.stack(np.unravel_index(flat, known.shape), axis=1).astype(np.int64)
     values.reshape(-1)[flat] = evaluate(_grid_points(new, origin, spacing))
     known.reshape(-1)[flat] = True
+
+
+def _sorted_unique(flat: NDArray[np.int64]) -> NDArray[np.int64]:
+    """``np.unique`` of a 1-D integer array by sort and neighbour compare: the same sorted
+    result, 7-14x faster than numpy 2.4's hash-based ``np.unique`` on 3k-200k indices
+    (measured on this CPU; meshing calls it ~45 times per grasp)."""
+    if len(flat) < 2:
+        return np.array(flat, copy=True)
+    ordered = np.sort(flat)
+    keep = np.empty(len(ordered), dtype=bool)
+    keep[0] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=keep[1:])
+    return ordered[keep]
 
 
 def _corner_values(
@@ -223,7 +240,7 @@ def _centre_test(
 def _unique_rows(cells: NDArray[np.int64], n: int) -> NDArray[np.int64]:
     """``np.unique(cells, axis=0)`` for cell indices in ``[0, n)³`` (same sorted order),
     through a 1-D unique of their ravelled indices: several times faster."""
-    flat = np.unique(np.ravel_multi_index(cells.T, (n, n, n)))
+    flat = _sorted_unique(np.ravel_multi_index(cells.T, (n, n, n)))
     return np.stack(np.unravel_index(flat, (n, n, n)), axis=1).astype(np.int64)
 
 
@@ -281,6 +298,7 @@ def _adaptive_grid(
     initial_stride: int,
     level: float,
     lipschitz: float,
+    fill: bool = True,
 ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
     """Coarse-to-fine evaluation of an ``(N+1)³`` grid, ``N = n_cells``.
 
@@ -302,11 +320,17 @@ def _adaptive_grid(
     part within one cell (two final spacings) of the traced surface that
     crosses no coarse edge can be missed.
 
+    With ``fill`` false the never-evaluated points are not interpolated: they hold
+    ``level + UNFILLED`` (outside). Marching cubes restricted to ``surface_cells``
+    reads only evaluated corners, so the mesh is the same (tested); the last stage
+    skips the fill (3 trilinear passes over up to 129³ points), the first keeps it
+    (its negative box reads every point's sign).
+
     Returns
     -------
     values : (N+1, N+1, N+1) float32
         Field values; points never evaluated hold trilinear interpolations of
-        the coarser grid, which have the right sign.
+        the coarser grid, which have the right sign (``fill``).
     surface_cells : (N, N, N) bool
         Finest cells (by lower corner) whose 8 corners were all evaluated;
         every cell the surface crosses is among them.
@@ -402,6 +426,9 @@ def _adaptive_grid(
         neighbours = neighbours[np.all((neighbours >= 0) & (neighbours < n_cells), axis=1)]
         _trace_surface(evaluate, values, known, origin, spacing, neighbours, level, surface_cells)
 
+    if not fill:
+        values[~known] = level + UNFILLED
+        return values, surface_cells
     # Fill never-evaluated points level by level from the coarser grid.
     stride = initial_stride
     filled = values[::stride, ::stride, ::stride]
@@ -560,6 +587,7 @@ def extract_mesh(
     lipschitz: float = 1.0,
     first_stage_resolution: int | None = None,
     first_stage_initial_resolution: int | None = None,
+    fill_last_stage: bool = False,
 ) -> MeshResult:
     """Extract the ``level`` set of a field as a triangle mesh.
 
@@ -616,6 +644,11 @@ def extract_mesh(
         start coarser (e.g. 16) when its box is already tight around the surface; the
         second stage's start grid stays as fine as ``initial_resolution`` cells over the
         first-stage box, which is what keeps thin parts.
+    fill_last_stage : bool
+        Adaptive two-stage mode: also interpolate the second stage's never-evaluated grid
+        points from the coarser levels. Marching cubes reads only the evaluated corners of
+        the surface cells, so the mesh is the same without it (tested); off saves three
+        trilinear passes over the 128³ grid.
 
     Returns
     -------
@@ -641,6 +674,7 @@ def extract_mesh(
     if lipschitz < 0:
         raise ValueError(f"lipschitz must be non-negative, got {lipschitz}")
     lo, hi = _validate_bounds(bounds)
+    fill_last = bool(fill_last_stage)
     evaluate = _CountingField(field, chunk_size)
     timings = {"stage1": 0.0, "stage2": 0.0, "marching_cubes": 0.0, "components": 0.0}
     start = time.perf_counter()
@@ -654,13 +688,13 @@ def extract_mesh(
 
     def sample(
         box_lo: NDArray[np.float64], box_hi: NDArray[np.float64], stride: int,
-        res: int = resolution, cells_per_axis: int = n_cells,
+        res: int = resolution, cells_per_axis: int = n_cells, fill: bool = True,
     ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_] | None]:
         spacing = (box_hi - box_lo) / (res - 1)
         if mode == "dense":
             return _dense_grid(evaluate, box_lo, spacing, res), spacing, None
         values, cells = _adaptive_grid(
-            evaluate, box_lo, spacing, cells_per_axis, stride, level, lipschitz
+            evaluate, box_lo, spacing, cells_per_axis, stride, level, lipschitz, fill
         )
         return values, spacing, cells
 
@@ -699,7 +733,7 @@ def extract_mesh(
             stride = first_stride
             while stride * 2 * cube_spacing <= coarse_spacing and n_cells // (stride * 2) >= 8:
                 stride *= 2
-            values, spacing, cells = sample(box[0], box[1], stride)
+            values, spacing, cells = sample(box[0], box[1], stride, fill=fill_last)
             timings["stage2"] = time.perf_counter() - stage2_start
 
     mc_start = time.perf_counter()

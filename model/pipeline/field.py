@@ -27,6 +27,11 @@ HAND_REACH_M = 0.20
 
 DEFAULT_CHUNK = 4096
 
+PAD_ROWS = 256
+"""Decoder calls are padded to a multiple of this many points (see ``LatentField``):
+random row counts ran at 117k queries/s, counts rounded to 512 at 342-373k, fixed 4096
+at 415-460k (one latent, 2 threads, ``/tmp``-style micro-benchmark in session 14)."""
+
 
 @dataclass
 class FieldOutputs:
@@ -325,7 +330,19 @@ class LatentField:
             self._hand_box = _local_hand_box(net, self.latent)
 
     def _decode(self, points: torch.Tensor, parts: bool = True) -> dict[str, torch.Tensor]:
-        self.num_queries += int(points.shape[0])
+        n = int(points.shape[0])
+        self.num_queries += n
+        # Pad to a multiple of PAD_ROWS (repeating the last point): oneDNN builds a new
+        # matmul primitive per distinct row count (~13 ms for the decoder's layers on
+        # this CPU), and meshing's calls have arbitrary counts; PAD_ROWS-multiples up to
+        # the chunk size are a handful of shapes, cached after the first grasp.
+        padded = -(-n // PAD_ROWS) * PAD_ROWS
+        if padded != n and n:
+            points = torch.cat([points, points[-1:].expand(padded - n, -1)])
+        out = self._decode_rows(points, parts)
+        return {k: v[:n] for k, v in out.items()} if padded != n else out
+
+    def _decode_rows(self, points: torch.Tensor, parts: bool) -> dict[str, torch.Tensor]:
         with torch.no_grad(), flushed_subnormals():
             if self._fast is not None:
                 out = {k: v.float() for k, v in self._fast(points.float(), parts).items()}

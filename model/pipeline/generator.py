@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from model.geometry.frames import GF_SCALE
 from model.geometry.sampling import random_subsample
+from model.geometry.shape import AXIS_FLIPS
 from model.hand import HandModel, load_hand_model
 from model.metrics.solid import Solid
 from model.pipeline.field import (
@@ -450,7 +451,8 @@ class Generator:
         return _BankCandidates(latents, ok, whole)
 
     @staticmethod
-    def _bank_pick(candidates: _BankCandidates, seed: int, attempt: int = 0) -> torch.Tensor:
+    def _bank_pick(candidates: _BankCandidates, seed: int, attempt: int = 0,
+                   taken: set[int] | None = None) -> torch.Tensor:
         """The eligible candidate of ``seed``, (1, latent_dim). The pick depends on the
         seed alone (a grasp stays reproducible alone), and any ``m`` consecutive seeds pick
         the ``m`` eligible candidates once each (:func:`_spread_pick`), so a request's
@@ -458,9 +460,21 @@ class Generator:
         attempt ``a`` of the seed takes the candidate ``a * max(1, m // 4)`` places after
         it (mod ``m``): a quarter of the list away, another source grasp, not one of the
         same grasp's neighbouring axis flips (on the val split the adjacent candidate
-        failed the test with the first far more often than one two places on)."""
+        failed the test with the first far more often than one two places on).
+
+        ``taken`` (hold-test retries, ``attempt >= 1``): bank source grasps already drawn
+        in this request (row // 4, the four axis flips of one stored grasp). The retry
+        steps on from its position to the first candidate of another source grasp and adds
+        that source to ``taken``; where every eligible source is taken it keeps its own
+        position. Without this, retries of different grasps of one request converge on the
+        one candidate that holds (bundled v1.7, a pear, 4 grasps: 3 were the same grasp).
+        A retry then depends on the request's other grasps; first attempts never do."""
         latents, ok = candidates.latents, candidates.eligible
-        return latents[[int(ok[_attempt_position(len(ok), seed, attempt)])]]
+        pos = _attempt_position(len(ok), seed, attempt)
+        if taken is not None:
+            pos = _untaken_position(ok, pos, taken if attempt >= 1 else set())
+            taken.add(int(ok[pos]) // _FLIPS)
+        return latents[[int(ok[pos])]]
 
     def _bank_prescreened(self, candidates: _BankCandidates, seed: int, attempt: int,
                           score: Any) -> torch.Tensor:
@@ -591,6 +605,7 @@ class Generator:
         faces = np.asarray(self.hand.faces)
         world: Any = None
         screened: dict[int, float] = {}  # bank row -> its stored hand's displacement (cm)
+        taken: set[int] | None = set() if hold else None  # bank sources drawn (retries skip)
         prescreen = want_prescreen and bank is not None and bank.hands_m is not None
 
         def stored_hand_score(row: int) -> float:
@@ -605,7 +620,7 @@ class Generator:
             if bank is not None:
                 if prescreen:
                     return self._bank_prescreened(bank, seed + k, attempt, stored_hand_score)
-                return self._bank_pick(bank, seed + k, attempt)
+                return self._bank_pick(bank, seed + k, attempt, taken)
             return self.draw_latent(code, centred, seed + k + ATTEMPT_STRIDE * attempt,
                                     obj_sdf)
 
@@ -808,6 +823,22 @@ def _attempt_position(count: int, seed: int, attempt: int) -> int:
     seed's :func:`_spread_pick`, then ``attempt`` quarters of the list on (another source
     grasp rather than a neighbouring axis flip of the same one)."""
     return (_spread_pick(count, seed) + int(attempt) * max(1, count // 4)) % max(count, 1)
+
+
+_FLIPS = len(AXIS_FLIPS)
+"""Candidates per bank grasp in ``_bank_candidates``: row // 4 is the stored grasp a
+candidate comes from."""
+
+
+def _untaken_position(eligible: NDArray[np.int64], pos: int, taken: set[int]) -> int:
+    """The first position from ``pos`` on (cyclic) whose candidate's source grasp
+    (row // ``_FLIPS``) is not in ``taken``; ``pos`` itself when every source is taken."""
+    m = len(eligible)
+    for j in range(m):
+        q = (pos + j) % m
+        if int(eligible[q]) // _FLIPS not in taken:
+            return q
+    return pos
 
 
 def _hold_key(cand: _Candidate) -> float:

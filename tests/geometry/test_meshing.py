@@ -186,3 +186,26 @@ def test_coarser_first_stage_start_keeps_the_mesh_for_fewer_queries(shape):
                           first_stage_initial_resolution=16)
     assert coarse.num_queries < ref.num_queries, (coarse.num_queries, ref.num_queries)
     assert chamfer_cm2(ref.vertices, coarse.vertices) <= 1e-4
+
+
+@pytest.mark.parametrize("shape", [torus, hand], ids=lambda f: f.__name__)
+def test_unfilled_last_stage_gives_the_very_same_mesh(shape):
+    """The second stage's never-evaluated points are left unfilled by default: marching
+    cubes reads only the evaluated corners of the surface cells, so vertices and faces
+    are identical to the interpolated grid's."""
+    kwargs = dict(resolution=128, first_stage_resolution=64)
+    filled = extract_mesh(shape, fill_last_stage=True, **kwargs)
+    unfilled = extract_mesh(shape, **kwargs)
+    assert len(filled.faces) > 1000
+    np.testing.assert_array_equal(filled.vertices, unfilled.vertices)
+    np.testing.assert_array_equal(filled.faces, unfilled.faces)
+    assert filled.num_queries == unfilled.num_queries
+
+
+def test_sorted_unique_matches_numpy():
+    from model.geometry.meshing import _sorted_unique
+
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 2, 50, 5000):
+        x = rng.integers(0, 300, n)
+        np.testing.assert_array_equal(_sorted_unique(x), np.unique(x))

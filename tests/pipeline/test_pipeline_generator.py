@@ -194,3 +194,29 @@ def test_flushed_subnormals_is_scoped() -> None:
     with flushed_subnormals():
         assert float((tiny * 1.0)[0]) == 0.0
     assert float((tiny * 1.0)[0]) != 0.0  # and again after it
+
+
+def test_decoder_calls_are_padded_to_a_few_row_counts_with_the_same_values(
+        tiny_checkpoint: Path) -> None:
+    """LatentField pads every decoder call to a multiple of PAD_ROWS (oneDNN builds a
+    primitive per row count); the real rows' values are bit-identical, and the query count
+    is the real points'."""
+    from model.checkpoint import load_checkpoint
+    from model.pipeline import field as F
+
+    net = load_checkpoint(tiny_checkpoint).model.eval()
+    with torch.no_grad():
+        latent = net.sample_latent(net.encode_object(torch.rand(1, 128, 3) - 0.5), 1, 0)[0]
+    lf = LatentField(net, latent, chunk_size=1024, bf16=True)
+    seen: list[int] = []
+    original = lf._decode_rows
+    lf._decode_rows = lambda p, parts: (seen.append(len(p)), original(p, parts))[1]  # type: ignore[method-assign]
+    pts = torch.rand(1024, 3) - 0.5
+    for n in (1, 7, F.PAD_ROWS, F.PAD_ROWS + 1, 1000):
+        padded = lf._decode(pts[:n])
+        exact = original(pts[:n], True)
+        assert set(padded) == set(exact)
+        for key in exact:
+            assert torch.equal(padded[key], exact[key]), (n, key)
+    assert all(r % F.PAD_ROWS == 0 for r in seen), seen
+    assert lf.num_queries == 1 + 7 + F.PAD_ROWS + F.PAD_ROWS + 1 + 1000

@@ -213,6 +213,30 @@ def test_prescreen_takes_the_first_stored_hand_that_holds_within_its_budget() ->
     assert _attempt_position(10, 4, 1) == (start + 2) % 10
 
 
+def test_hold_retries_skip_bank_grasps_already_drawn_in_the_request() -> None:
+    from model.pipeline.generator import _FLIPS, _attempt_position, _BankCandidates
+
+    rows = np.arange(8 * _FLIPS)  # 8 source grasps x their axis flips, all eligible
+    bank = _BankCandidates(torch.arange(len(rows), dtype=torch.float32)[:, None], rows, None)
+    m = len(rows)
+    # first attempts pick their own positions (a grasp alone is reproducible) and record
+    # their sources; a retry that would land on a taken source steps on to a free one
+    taken: set[int] = set()
+    first = [int(Generator._bank_pick(bank, s, 0, taken)[0, 0]) for s in range(4)]
+    assert first == [_attempt_position(m, s, 0) for s in range(4)]
+    assert taken == {r // _FLIPS for r in first}
+    blocked = next(s for s in range(100)
+                   if _attempt_position(m, s, 1) // _FLIPS in taken)
+    retry = int(Generator._bank_pick(bank, blocked, 1, taken)[0, 0])
+    assert retry // _FLIPS not in {r // _FLIPS for r in first}
+    assert retry == next((_attempt_position(m, blocked, 1) + j) % m for j in range(m)
+                         if ((_attempt_position(m, blocked, 1) + j) % m) // _FLIPS
+                         not in {r // _FLIPS for r in first})
+    # every source taken: the retry keeps its own position
+    full = set(range(8))
+    assert int(Generator._bank_pick(bank, 3, 2, full)[0, 0]) == _attempt_position(m, 3, 2)
+
+
 def test_spread_pick_gives_distinct_candidates_to_consecutive_seeds() -> None:
     from model.pipeline.generator import _spread_pick
 
