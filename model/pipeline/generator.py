@@ -85,6 +85,18 @@ class GeneratorConfig:
         simulation 4.56 -> 3.55 cm (median 2.47 -> 1.68), fingers in contact 3.58 ->
         4.08, volume 1.19 -> 1.52 cm³; 5 fingers: 4.29 cm (more draws fall back); 64
         neighbours instead of 16 (3 fingers): 4.74 cm
+    bank_support_vertices, bank_support_cos, bank_support_m : the screen's support rule,
+        with gravity (``hold_gravity`` or the call's ``gravity``): among the eligible,
+        prefer candidates whose whole stored hand, placed, has at least
+        ``bank_support_vertices`` vertices within ``bank_support_m`` of the surface where
+        the surface faces down (outward normal · gravity direction > ``bank_support_cos``):
+        a hand under the object as well as around it. 0 turns it off; where no candidate
+        has such support the rule is dropped. Offline on the val split (30 objects x 10
+        eligible candidates, the GF fitted hand simulated on the true mesh,
+        ``/work/data/diag14`` in session 14): the 74 % it keeps moved the object 2.08 cm
+        against 3.12 cm for all (each half of the objects alone: 1.91 / 2.24); the
+        strongest single predictor among contact counts, fingers, depth, palm, thumb
+        opposition and a friction-cone LP
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
@@ -152,6 +164,9 @@ class GeneratorConfig:
     bank_min_fingers: int = 4
     bank_contact_m: float = 0.006
     bank_max_depth_m: float = 0.005
+    bank_support_vertices: int = 5
+    bank_support_cos: float = 0.7
+    bank_support_m: float = 0.006
     palm_reach_m: float = 0.05
     frame_max_depth_m: float = 0.01
     bf16: bool = True
@@ -350,8 +365,9 @@ class Generator:
         decoder = getattr(self.net, "decoder", None)
         tries = max(1, int(self.config.frame_tries))
         if self.sampler == "bank":
+            gravity = np.asarray(self.config.hold_gravity, np.float64)
             return self._bank_pick(self._bank_candidates(object_code, centred_points,
-                                                         object_sdf), seed)
+                                                         object_sdf, gravity=gravity), seed)
         if getattr(decoder, "frame_head", None) is None or tries == 1:
             return self.net.sample_latent(object_code, 1, seed)
         from scipy.spatial import cKDTree
@@ -379,8 +395,8 @@ class Generator:
         return best
 
     def _bank_candidates(self, object_code: torch.Tensor, centred_points: NDArray[np.float64],
-                         object_sdf: CloudSDF | None, whole_hands: bool = False
-                         ) -> _BankCandidates:
+                         object_sdf: CloudSDF | None, whole_hands: bool = False,
+                         gravity: NDArray[np.float64] | None = None) -> _BankCandidates:
         """The grasp bank's candidate latents for a cloud and the rows a draw picks from.
 
         The ``bank_neighbours`` (None: the checkpoint's ``bank_k``) bank grasps whose
@@ -392,7 +408,10 @@ class Generator:
         fingers (thumb..little) with a vertex within ``bank_contact_m`` of the surface,
         and the deepest vertex. Eligible: those with >= ``bank_min_fingers`` fingers
         sinking <= ``bank_max_depth_m``; if none qualifies, the best quarter by (fingers,
-        depth); without an SDF, all. A latent is ``[bank z, carried frame, object_code]``.
+        depth); without an SDF, all. With ``gravity`` (any length, the cloud's frame) and
+        stored hand poses, the eligible are narrowed to those whose whole stored hand
+        supports the object from below (the config's ``bank_support_*``) where any does.
+        A latent is ``[bank z, carried frame, object_code]``.
 
         Returns
         -------
@@ -440,15 +459,22 @@ class Generator:
             order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
             ok = order[: max(1, len(order) // 4)]
         whole = None
-        if whole_hands and len(net.bank_hand_pose) == len(net.bank_z):
-            # The whole stored hands for the physics pre-screen: the hand model at zero
-            # global orientation, minus its wrist joint, is the hand in its wrist frame.
+        support = (gravity is not None and int(cfg.bank_support_vertices) > 0
+                   and len(ok) > 1)
+        if (whole_hands or support) and len(net.bank_hand_pose) == len(net.bank_z):
+            # The whole stored hands: the hand model at zero global orientation, minus its
+            # wrist joint, is the hand in its wrist frame.
             pose = net.bank_hand_pose[source].float()
             with torch.no_grad():
                 rest = self.hand(torch.zeros(len(source), 3), pose[:, :45], pose[:, 45:])
                 local = (rest.vertices - rest.joints16[:, :1]).double()
             whole = (local @ rot.transpose(1, 2) + wrist[:, None, :] / GF_SCALE).numpy()
-        return _BankCandidates(latents, ok, whole)
+            if support:
+                count = _support_counts(whole[ok], object_sdf, np.asarray(gravity, np.float64),
+                                        cfg.bank_support_m, cfg.bank_support_cos)
+                if (count >= cfg.bank_support_vertices).any():
+                    ok = ok[count >= cfg.bank_support_vertices]
+        return _BankCandidates(latents, ok, whole if whole_hands else None)
 
     @staticmethod
     def _bank_pick(candidates: _BankCandidates, seed: int, attempt: int = 0,
@@ -599,7 +625,8 @@ class Generator:
 
         want_prescreen = hold and int(cfg.hold_prescreen) > 1
         with torch.no_grad():  # the bank's candidates are the request's, picks per seed
-            bank = (self._bank_candidates(code, centred, obj_sdf, whole_hands=want_prescreen)
+            bank = (self._bank_candidates(code, centred, obj_sdf, whole_hands=want_prescreen,
+                                          gravity=hold_gravity)
                     if self.sampler == "bank" else None)
         timings["encode"] = time.perf_counter() - t0
         faces = np.asarray(self.hand.faces)
@@ -839,6 +866,23 @@ def _untaken_position(eligible: NDArray[np.int64], pos: int, taken: set[int]) ->
         if int(eligible[q]) // _FLIPS not in taken:
             return q
     return pos
+
+
+def _support_counts(hands_m: NDArray[np.float64], object_sdf: CloudSDF,
+                    gravity: NDArray[np.float64], reach_m: float, cos_min: float
+                    ) -> NDArray[np.int64]:
+    """Per hand (C, V, 3) metres: vertices within ``reach_m`` of the object's surface (the
+    cloud SDF) where the outward normal (the SDF's gradient) points along gravity by more
+    than ``cos_min``: contacts under the object, which bear its weight. (C,) int."""
+    g = gravity / max(float(np.linalg.norm(gravity)), 1e-12)
+    x = torch.as_tensor(hands_m, dtype=torch.float32).requires_grad_(True)
+    with torch.enable_grad():
+        sdf = object_sdf(x)
+        (grad,) = torch.autograd.grad(sdf.sum(), x)
+    normal = torch.nn.functional.normalize(grad.double(), dim=-1).numpy()
+    near = sdf.detach().double().numpy() <= reach_m
+    below = normal @ g > cos_min
+    return (near & below).sum(axis=1)
 
 
 def _hold_key(cand: _Candidate) -> float:

@@ -213,6 +213,66 @@ def test_prescreen_takes_the_first_stored_hand_that_holds_within_its_budget() ->
     assert _attempt_position(10, 4, 1) == (start + 2) % 10
 
 
+def test_support_counts_contacts_under_the_object_along_gravity() -> None:
+    """The screen's support rule counts hand vertices within reach of the surface where it
+    faces along gravity: under a box for gravity -z, on top of it for +z, none far away."""
+    from model.pipeline.generator import _support_counts
+
+    extents = (0.10, 0.08, 0.06)
+    pts, normals = _box_cloud(extents, n=3000)
+    sdf = CloudSDF(pts, normals)
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-0.03, 0.03, size=(12, 2))
+    under = np.column_stack([xy, np.full(12, -0.033)])  # 3 mm below the bottom face
+    over = under * [1, 1, -1]  # 3 mm above the top face
+    side = np.column_stack([np.full(12, 0.053), xy[:, 0], xy[:, 1] * 0.8])  # the +x face
+    far = under - [0, 0, 0.05]
+    hands = np.stack([under, over, side, far])
+    down = _support_counts(hands, sdf, np.array([0.0, 0.0, -9.8]), 0.006, 0.7)
+    assert down.tolist() == [12, 0, 0, 0]
+    up = _support_counts(hands, sdf, np.array([0.0, 0.0, 1.0]), 0.006, 0.7)
+    assert up.tolist() == [0, 12, 0, 0]
+    along_x = _support_counts(hands, sdf, np.array([5.0, 0.0, 0.0]), 0.006, 0.7)
+    assert along_x.tolist() == [0, 0, 12, 0]
+
+
+def test_support_rule_narrows_the_eligible_candidates_where_any_is_supported(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """With gravity and stored hand poses the screen keeps the eligible candidates whose
+    whole hand has >= bank_support_vertices supporting vertices; where none has, all stay;
+    without gravity (or with the rule off) the screen is the finger/depth one alone."""
+    from model.pipeline import generator as gen_mod
+
+    net = _net()
+    pts, normals = _box_cloud((0.16, 0.08, 0.05))
+    desc, axes = shape_descriptor(pts)
+    hands = torch.tensor(np.random.default_rng(0).normal(0, 0.02, (3, 24, 3)) * GF_SCALE,
+                         dtype=torch.float32)
+    net.set_bank(torch.zeros(3, 8), frame_vector(torch.eye(3).expand(3, 3, 3), torch.zeros(3, 3)),
+                 torch.tensor(np.stack([desc] * 3), dtype=torch.float32),
+                 torch.tensor(np.stack([axes] * 3), dtype=torch.float32), hands,
+                 torch.arange(24) % 6, 3, hand_pose=torch.zeros(3, 55))
+    sdf = CloudSDF(pts, normals)
+    code = net.encode_object(torch.as_tensor(pts * GF_SCALE, dtype=torch.float32)[None])
+    gen = Generator(net, {}, config=GeneratorConfig(bank_min_fingers=0, bank_max_depth_m=1.0))
+    g = np.array([0.0, 0.0, -9.8])
+    with torch.no_grad():
+        plain = gen._bank_candidates(code, pts, sdf).eligible
+        assert len(plain) == 12
+        monkeypatch.setattr(gen_mod, "_support_counts",
+                            lambda h, *a: (np.arange(len(h)) % 2) * 9)
+        np.testing.assert_array_equal(gen._bank_candidates(code, pts, sdf, gravity=g).eligible,
+                                      plain[1::2])
+        monkeypatch.setattr(gen_mod, "_support_counts", lambda h, *a: np.zeros(len(h), int))
+        np.testing.assert_array_equal(gen._bank_candidates(code, pts, sdf, gravity=g).eligible,
+                                      plain)
+        off = Generator(net, {}, config=GeneratorConfig(bank_min_fingers=0, bank_max_depth_m=1.0,
+                                                        bank_support_vertices=0))
+        monkeypatch.setattr(gen_mod, "_support_counts", lambda h, *a: 1 / 0)  # never called
+        np.testing.assert_array_equal(off._bank_candidates(code, pts, sdf, gravity=g).eligible,
+                                      plain)
+
+
 def test_hold_retries_skip_bank_grasps_already_drawn_in_the_request() -> None:
     from model.pipeline.generator import _FLIPS, _attempt_position, _BankCandidates
 
