@@ -133,6 +133,11 @@ class GeneratorConfig:
         Val split (20 objects x 5 grasps, bundled v1.4): 3 draws 1.72 cm (1.71 draws per
         grasp, 3 % of grasps still drop the object), 5 draws 1.26 cm (2.08, 0 %)
     hold_max_cm : displacement (cm) under which a grasp is taken as holding
+    hold_max_depth_m : a refined hand deeper than this (metres) in the cloud's SDF fails
+        the test whatever the simulation says, and is kept only when every attempt sank:
+        a hand through the object locks it in place in pybullet. Test split, session 14
+        (v1.7, support rule): three kept grasps of one 14 x 13 x 5 cm box went 25 mm
+        through it (85 cm³ each, "holding" at 0.6-1.4 cm), a third of the column's volume
     hold_shifts, hold_shift_m : the test's score is the mean displacement over the hand as
         placed and ``hold_shifts`` copies shifted by ``hold_shift_m`` (0, 2 or 4: ± one or
         both horizontal axes, perpendicular to gravity): the reconstructed surface is a few
@@ -183,6 +188,7 @@ class GeneratorConfig:
     hold_test: bool = False
     hold_attempts: int = 5
     hold_max_cm: float = 2.0
+    hold_max_depth_m: float = 0.01
     hold_shifts: int = 4
     hold_shift_m: float = 0.0015
     hold_prescreen: int = 0
@@ -226,6 +232,7 @@ class _Candidate:
     vertices: torch.Tensor  # (V, 3) the returned hand
     joints: torch.Tensor  # (21, 3)
     hold_cm: float | None = None
+    sunk: bool = False  # the hold test found it deeper than hold_max_depth_m in the cloud
 
 
 @dataclass
@@ -678,12 +685,15 @@ class Generator:
                             cand.hold_cm = self._hold_score(
                                 world, cand.vertices.numpy().astype(np.float64), faces,
                                 hold_gravity)
+                            with torch.no_grad():
+                                sdf_min = float(cloud_sdf()(cand.vertices[None].float()).min())
+                            cand.sunk = -sdf_min > cfg.hold_max_depth_m
                         old = best.get(k)
                         if cand is not None and (old is None or _hold_key(cand) < _hold_key(old)):
                             best[k] = cand
                         held = best.get(k)
                         if held is None or (world is not None and held.hold_cm is not None
-                                            and held.hold_cm > cfg.hold_max_cm):
+                                            and (held.hold_cm > cfg.hold_max_cm or held.sunk)):
                             retry.append(k)
                     if world is not None:
                         _add(timings, "hold", time.perf_counter() - t)
@@ -885,9 +895,10 @@ def _support_counts(hands_m: NDArray[np.float64], object_sdf: CloudSDF,
     return (near & below).sum(axis=1)
 
 
-def _hold_key(cand: _Candidate) -> float:
-    """Order of attempts: smaller hold-test displacement first (untested: +inf)."""
-    return np.inf if cand.hold_cm is None else cand.hold_cm
+def _hold_key(cand: _Candidate) -> tuple[bool, float]:
+    """Order of attempts: not sunk into the cloud first, then smaller hold-test
+    displacement (untested: +inf)."""
+    return cand.sunk, (np.inf if cand.hold_cm is None else cand.hold_cm)
 
 
 def _spread_pick(count: int, seed: int) -> int:

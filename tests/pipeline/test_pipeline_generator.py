@@ -160,6 +160,26 @@ def test_hold_test_redraws_grasps_that_drop_the_object(analytic_net: torch.nn.Mo
     # where a second draw was kept, the returned hand is not the first draw's
     assert any(not np.allclose(a.hand.vertices, b.hand.vertices)
                for a, b in zip(off.grasps, down.grasps, strict=True))
+    # a hand deeper than hold_max_depth_m in the cloud fails whatever the simulation says:
+    # with a bound no hand can meet (-1 m), the grasps that held at once are drawn again
+    sunk_cfg = GeneratorConfig(bf16=False, resolution=96, hold_test=True, hold_attempts=2,
+                               hold_gravity=(0.0, 0.0, 9.8), hold_max_depth_m=-1.0)
+    sunk = Generator(analytic_net, {"config": {"data": {"object_points": 128}}},
+                     config=sunk_cfg).generate(object_cloud, num_grasps=2, seed=5,
+                                               refine=True, object_mesh=sphere_mesh())
+    assert [g.attempts for g in sunk.grasps] == [2, 2]
+
+
+def test_hold_key_puts_sunk_hands_last() -> None:
+    from types import SimpleNamespace
+
+    from model.pipeline.generator import _hold_key
+
+    held_sunk = SimpleNamespace(sunk=True, hold_cm=0.1)
+    dropped = SimpleNamespace(sunk=False, hold_cm=9.0)
+    untested = SimpleNamespace(sunk=False, hold_cm=None)
+    order = sorted([held_sunk, untested, dropped], key=_hold_key)  # type: ignore[arg-type]
+    assert order == [dropped, untested, held_sunk]
 
 
 def test_hold_test_off_by_default_and_validated(analytic_net: torch.nn.Module,
