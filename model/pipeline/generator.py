@@ -97,6 +97,9 @@ class GeneratorConfig:
         against 3.12 cm for all (each half of the objects alone: 1.91 / 2.24); the
         strongest single predictor among contact counts, fingers, depth, palm, thumb
         opposition and a friction-cone LP
+    bank_whole_depth : also screen the whole stored hand (rebuilt from its stored pose)
+        for ``bank_max_depth_m`` (where none passes: the shallowest quarter): the stored
+        points are a subset of the hand and missed fingers 15-26 mm through a flat test box
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
@@ -172,6 +175,7 @@ class GeneratorConfig:
     bank_support_vertices: int = 5
     bank_support_cos: float = 0.7
     bank_support_m: float = 0.006
+    bank_whole_depth: bool = True
     palm_reach_m: float = 0.05
     frame_max_depth_m: float = 0.01
     bf16: bool = True
@@ -466,9 +470,7 @@ class Generator:
             order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
             ok = order[: max(1, len(order) // 4)]
         whole = None
-        support = (gravity is not None and int(cfg.bank_support_vertices) > 0
-                   and len(ok) > 1)
-        if (whole_hands or support) and len(net.bank_hand_pose) == len(net.bank_z):
+        if len(net.bank_hand_pose) == len(net.bank_z):
             # The whole stored hands: the hand model at zero global orientation, minus its
             # wrist joint, is the hand in its wrist frame.
             pose = net.bank_hand_pose[source].float()
@@ -476,8 +478,18 @@ class Generator:
                 rest = self.hand(torch.zeros(len(source), 3), pose[:, :45], pose[:, 45:])
                 local = (rest.vertices - rest.joints16[:, :1]).double()
             whole = (local @ rot.transpose(1, 2) + wrist[:, None, :] / GF_SCALE).numpy()
-            if support:
-                count = _support_counts(whole[ok], object_sdf, np.asarray(gravity, np.float64),
+        if whole is not None and len(ok) > 1 and (cfg.bank_whole_depth or gravity is not None):
+            whole_sdf, normal = _placed_sdf(whole[ok], object_sdf)
+            if cfg.bank_whole_depth:
+                # The stored points are a subset of the hand: the whole hand can sink where
+                # they do not (a 14 x 13 x 5 cm test box: 15-26 mm through it).
+                # Where none is that shallow, the shallowest quarter.
+                sunk = -whole_sdf.min(1)
+                shallow = sunk <= max(cfg.bank_max_depth_m,
+                                      float(np.sort(sunk)[(len(sunk) - 1) // 4]))
+                ok, whole_sdf, normal = ok[shallow], whole_sdf[shallow], normal[shallow]
+            if gravity is not None and int(cfg.bank_support_vertices) > 0 and len(ok) > 1:
+                count = _support_counts(whole_sdf, normal, np.asarray(gravity, np.float64),
                                         cfg.bank_support_m, cfg.bank_support_cos)
                 if (count >= cfg.bank_support_vertices).any():
                     ok = ok[count >= cfg.bank_support_vertices]
@@ -878,21 +890,26 @@ def _untaken_position(eligible: NDArray[np.int64], pos: int, taken: set[int]) ->
     return pos
 
 
-def _support_counts(hands_m: NDArray[np.float64], object_sdf: CloudSDF,
-                    gravity: NDArray[np.float64], reach_m: float, cos_min: float
-                    ) -> NDArray[np.int64]:
-    """Per hand (C, V, 3) metres: vertices within ``reach_m`` of the object's surface (the
-    cloud SDF) where the outward normal (the SDF's gradient) points along gravity by more
-    than ``cos_min``: contacts under the object, which bear its weight. (C,) int."""
-    g = gravity / max(float(np.linalg.norm(gravity)), 1e-12)
+def _placed_sdf(hands_m: NDArray[np.float64], object_sdf: CloudSDF
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The object's cloud SDF (C, V) metres at hands (C, V, 3) metres and its unit
+    gradient there (C, V, 3): the outward normal of the nearest surface."""
     x = torch.as_tensor(hands_m, dtype=torch.float32).requires_grad_(True)
     with torch.enable_grad():
         sdf = object_sdf(x)
         (grad,) = torch.autograd.grad(sdf.sum(), x)
     normal = torch.nn.functional.normalize(grad.double(), dim=-1).numpy()
-    near = sdf.detach().double().numpy() <= reach_m
-    below = normal @ g > cos_min
-    return (near & below).sum(axis=1)
+    return sdf.detach().double().numpy(), normal
+
+
+def _support_counts(sdf: NDArray[np.float64], normal: NDArray[np.float64],
+                    gravity: NDArray[np.float64], reach_m: float, cos_min: float
+                    ) -> NDArray[np.int64]:
+    """Per hand, from :func:`_placed_sdf`'s (C, V) SDF and (C, V, 3) normals: vertices
+    within ``reach_m`` of the surface where the outward normal points along gravity by
+    more than ``cos_min``: contacts under the object, which bear its weight. (C,) int."""
+    g = gravity / max(float(np.linalg.norm(gravity)), 1e-12)
+    return ((sdf <= reach_m) & (normal @ g > cos_min)).sum(axis=1)
 
 
 def _hold_key(cand: _Candidate) -> tuple[bool, float]:

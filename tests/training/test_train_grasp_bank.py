@@ -216,7 +216,7 @@ def test_prescreen_takes_the_first_stored_hand_that_holds_within_its_budget() ->
 def test_support_counts_contacts_under_the_object_along_gravity() -> None:
     """The screen's support rule counts hand vertices within reach of the surface where it
     faces along gravity: under a box for gravity -z, on top of it for +z, none far away."""
-    from model.pipeline.generator import _support_counts
+    from model.pipeline.generator import _placed_sdf, _support_counts
 
     extents = (0.10, 0.08, 0.06)
     pts, normals = _box_cloud(extents, n=3000)
@@ -228,11 +228,13 @@ def test_support_counts_contacts_under_the_object_along_gravity() -> None:
     side = np.column_stack([np.full(12, 0.053), xy[:, 0], xy[:, 1] * 0.8])  # the +x face
     far = under - [0, 0, 0.05]
     hands = np.stack([under, over, side, far])
-    down = _support_counts(hands, sdf, np.array([0.0, 0.0, -9.8]), 0.006, 0.7)
+    placed = _placed_sdf(hands, sdf)
+    assert (placed[0][:3] > 0.0).all() and (placed[0][:3] < 0.006).all()  # 3 mm off + grid
+    down = _support_counts(*placed, np.array([0.0, 0.0, -9.8]), 0.006, 0.7)
     assert down.tolist() == [12, 0, 0, 0]
-    up = _support_counts(hands, sdf, np.array([0.0, 0.0, 1.0]), 0.006, 0.7)
+    up = _support_counts(*placed, np.array([0.0, 0.0, 1.0]), 0.006, 0.7)
     assert up.tolist() == [0, 12, 0, 0]
-    along_x = _support_counts(hands, sdf, np.array([5.0, 0.0, 0.0]), 0.006, 0.7)
+    along_x = _support_counts(*placed, np.array([5.0, 0.0, 0.0]), 0.006, 0.7)
     assert along_x.tolist() == [0, 0, 12, 0]
 
 
@@ -254,11 +256,17 @@ def test_support_rule_narrows_the_eligible_candidates_where_any_is_supported(
                  torch.arange(24) % 6, 3, hand_pose=torch.zeros(3, 55))
     sdf = CloudSDF(pts, normals)
     code = net.encode_object(torch.as_tensor(pts * GF_SCALE, dtype=torch.float32)[None])
-    gen = Generator(net, {}, config=GeneratorConfig(bank_min_fingers=0, bank_max_depth_m=1.0))
+    loose = dict(bank_min_fingers=0, bank_max_depth_m=1.0, bank_whole_depth=False)
+    gen = Generator(net, {}, config=GeneratorConfig(**loose))
     g = np.array([0.0, 0.0, -9.8])
     with torch.no_grad():
         plain = gen._bank_candidates(code, pts, sdf).eligible
         assert len(plain) == 12
+        # the whole-hand depth screen: the hands (rest pose, wrist at the box centre) sink
+        # deeper than 5 mm, so only the shallowest quarter (of those the points passed) stays
+        deep = Generator(net, {}, config=GeneratorConfig(bank_min_fingers=0))
+        quarter = deep._bank_candidates(code, pts, sdf).eligible
+        assert 1 <= len(quarter) < 12 and set(quarter) <= set(plain)
         monkeypatch.setattr(gen_mod, "_support_counts",
                             lambda h, *a: (np.arange(len(h)) % 2) * 9)
         np.testing.assert_array_equal(gen._bank_candidates(code, pts, sdf, gravity=g).eligible,
@@ -266,8 +274,7 @@ def test_support_rule_narrows_the_eligible_candidates_where_any_is_supported(
         monkeypatch.setattr(gen_mod, "_support_counts", lambda h, *a: np.zeros(len(h), int))
         np.testing.assert_array_equal(gen._bank_candidates(code, pts, sdf, gravity=g).eligible,
                                       plain)
-        off = Generator(net, {}, config=GeneratorConfig(bank_min_fingers=0, bank_max_depth_m=1.0,
-                                                        bank_support_vertices=0))
+        off = Generator(net, {}, config=GeneratorConfig(**loose, bank_support_vertices=0))
         monkeypatch.setattr(gen_mod, "_support_counts", lambda h, *a: 1 / 0)  # never called
         np.testing.assert_array_equal(off._bank_candidates(code, pts, sdf, gravity=g).eligible,
                                       plain)
