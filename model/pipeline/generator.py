@@ -97,9 +97,13 @@ class GeneratorConfig:
         against 3.12 cm for all (each half of the objects alone: 1.91 / 2.24); the
         strongest single predictor among contact counts, fingers, depth, palm, thumb
         opposition and a friction-cone LP
-    bank_whole_depth : also screen the whole stored hand (rebuilt from its stored pose)
-        for ``bank_max_depth_m`` (where none passes: the shallowest quarter): the stored
-        points are a subset of the hand and missed fingers 15-26 mm through a flat test box
+    bank_whole_depth, bank_whole_max_depth_m : also screen the whole stored hand (rebuilt
+        from its stored pose) to sink at most ``bank_whole_max_depth_m`` into the cloud
+        (where none passes: the shallowest quarter): the stored
+        points are a subset of the hand and missed fingers 15-26 mm through a flat test box.
+        Val split (30 objects x 5, GF column, same seeds; support rule on): without this
+        screen simulation 2.04 cm, volume 2.65 cm³; at 5 mm 2.32 cm, 2.31 cm³; at 10 mm
+        2.18 cm, 2.39 cm³ (``runs/eval14/val_*``)
     bf16 : bfloat16 autocast for the decoder
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
@@ -176,6 +180,7 @@ class GeneratorConfig:
     bank_support_cos: float = 0.7
     bank_support_m: float = 0.006
     bank_whole_depth: bool = True
+    bank_whole_max_depth_m: float = 0.01
     palm_reach_m: float = 0.05
     frame_max_depth_m: float = 0.01
     bf16: bool = True
@@ -485,7 +490,7 @@ class Generator:
                 # they do not (a 14 x 13 x 5 cm test box: 15-26 mm through it).
                 # Where none is that shallow, the shallowest quarter.
                 sunk = -whole_sdf.min(1)
-                shallow = sunk <= max(cfg.bank_max_depth_m,
+                shallow = sunk <= max(cfg.bank_whole_max_depth_m,
                                       float(np.sort(sunk)[(len(sunk) - 1) // 4]))
                 ok, whole_sdf, normal = ok[shallow], whole_sdf[shallow], normal[shallow]
             if gravity is not None and int(cfg.bank_support_vertices) > 0 and len(ok) > 1:
