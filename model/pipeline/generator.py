@@ -424,10 +424,12 @@ class Generator:
         fingers (thumb..little) with a vertex within ``bank_contact_m`` of the surface,
         and the deepest vertex. Eligible: those with >= ``bank_min_fingers`` fingers
         sinking <= ``bank_max_depth_m``; if none qualifies, the best quarter by (fingers,
-        depth); without an SDF, all. With ``gravity`` (any length, the cloud's frame) and
-        stored hand poses, the eligible are narrowed to those whose whole stored hand
-        supports the object from below (the config's ``bank_support_*``) where any does.
-        A latent is ``[bank z, carried frame, object_code]``.
+        depth); without an SDF, all. With stored hand poses, the eligible are then
+        narrowed to those whose whole stored hand sinks at most ``bank_whole_max_depth_m``
+        (else the shallowest quarter; ``bank_whole_depth``) and, given ``gravity`` (any
+        length, the cloud's frame), to those whose whole hand supports the object from
+        below (the config's ``bank_support_*``) where any does. A latent is
+        ``[bank z, carried frame, object_code]``.
 
         Returns
         -------
