@@ -52,11 +52,11 @@ Field = Callable[[NDArray[np.float32]], ArrayLike]
 """A field: ``(n, 3)`` float32 points -> ``(n,)`` values, negative inside."""
 
 MIN_INITIAL_RESOLUTION = 32
+"""Coarsest allowed adaptive start grid (cells per axis); coarser grids lose thin parts."""
 
 UNFILLED = 1.0e3
 """Value above ``level`` given to never-evaluated grid points of the last stage (see
 ``_adaptive_grid``'s ``fill``)."""
-"""Coarsest allowed adaptive start grid (cells per axis); coarser grids lose thin parts."""
 
 # Lower-corner offsets of a cell's 8 corners and of the 27 points of its 2×2×2 split.
 _CORNERS = np.array(
@@ -674,7 +674,6 @@ def extract_mesh(
     if lipschitz < 0:
         raise ValueError(f"lipschitz must be non-negative, got {lipschitz}")
     lo, hi = _validate_bounds(bounds)
-    fill_last = bool(fill_last_stage)
     evaluate = _CountingField(field, chunk_size)
     timings = {"stage1": 0.0, "stage2": 0.0, "marching_cubes": 0.0, "components": 0.0}
     start = time.perf_counter()
@@ -733,7 +732,7 @@ def extract_mesh(
             stride = first_stride
             while stride * 2 * cube_spacing <= coarse_spacing and n_cells // (stride * 2) >= 8:
                 stride *= 2
-            values, spacing, cells = sample(box[0], box[1], stride, fill=fill_last)
+            values, spacing, cells = sample(box[0], box[1], stride, fill=fill_last_stage)
             timings["stage2"] = time.perf_counter() - stage2_start
 
     mc_start = time.perf_counter()

@@ -440,7 +440,7 @@ class Generator:
             without an SDF or without stored hand poses, ``fit-prior --bank`` before
             session 10)
         """
-        from model.geometry.shape import AXIS_FLIPS, shape_descriptor
+        from model.geometry.shape import shape_descriptor
         from model.nets.decoder import frame_vector, rot6d_columns_to_matrix
 
         cfg = self.config
@@ -457,7 +457,7 @@ class Generator:
                  @ net.bank_axes[near].double().transpose(1, 2)[:, None])  # (k, 4, 3, 3)
         rot = (align @ bank_rot[:, None]).reshape(-1, 3, 3)
         wrist = (align @ bank_wrist[:, None, :, None]).reshape(-1, 3)
-        source = near.repeat_interleave(len(AXIS_FLIPS))
+        source = near.repeat_interleave(_FLIPS)
         frames = frame_vector(rot.float(), wrist.float())
         latents = torch.cat([net.bank_z[source].float(), frames,
                              object_code.detach().float().cpu().expand(len(source), -1)], dim=1)
@@ -476,8 +476,9 @@ class Generator:
         if not len(ok):
             order = np.lexsort((depth, -fingers))  # most fingers, then shallowest
             ok = order[: max(1, len(order) // 4)]
+        screen = len(ok) > 1 and (cfg.bank_whole_depth or gravity is not None)
         whole = None
-        if len(net.bank_hand_pose) == len(net.bank_z):
+        if (whole_hands or screen) and len(net.bank_hand_pose) == len(net.bank_z):
             # The whole stored hands: the hand model at zero global orientation, minus its
             # wrist joint, is the hand in its wrist frame.
             pose = net.bank_hand_pose[source].float()
@@ -485,7 +486,7 @@ class Generator:
                 rest = self.hand(torch.zeros(len(source), 3), pose[:, :45], pose[:, 45:])
                 local = (rest.vertices - rest.joints16[:, :1]).double()
             whole = (local @ rot.transpose(1, 2) + wrist[:, None, :] / GF_SCALE).numpy()
-        if whole is not None and len(ok) > 1 and (cfg.bank_whole_depth or gravity is not None):
+        if whole is not None and screen:
             whole_sdf, normal = _placed_sdf(whole[ok], object_sdf)
             if cfg.bank_whole_depth:
                 # The stored points are a subset of the hand: the whole hand can sink where
