@@ -43,10 +43,16 @@ def tiny_config(branches: int = 1, known_object: bool = False, image_size: int =
 
 
 def write_tiny_recon_checkpoint(path: str | Path, branches: int = 1, known_object: bool = False,
-                                steps: int = 200, seed: int = 0) -> Path:
-    """Write a tiny image-GF checkpoint whose field is the two-sphere scene (module doc)."""
+                                steps: int = 200, seed: int = 0,
+                                joints_m: np.ndarray | None = None) -> Path:
+    """Write a tiny image-GF checkpoint whose field is the two-sphere scene (module doc).
+
+    ``joints_m`` (21, 3) metres, hand-root frame: add a linear joint head that predicts
+    these joints whatever the image (zero weights, the joints as its bias)."""
     torch.manual_seed(seed)
     cfg = tiny_config(branches, known_object)
+    if joints_m is not None:
+        cfg["model"]["joint_head"] = {"hidden": 0}
     net = build_model(cfg)
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(net.decoder.parameters(), lr=1e-2)
@@ -70,6 +76,10 @@ def write_tiny_recon_checkpoint(path: str | Path, branches: int = 1, known_objec
         opt.zero_grad()
         loss.backward()
         opt.step()
+    if joints_m is not None:
+        with torch.no_grad():
+            net.joint_head.weight.zero_()
+            net.joint_head.bias.copy_(torch.as_tensor(np.asarray(joints_m) * GF_SCALE).reshape(-1))
     return save_checkpoint(path, net, {"config": cfg, "training_steps": 0,
                                        "hand_model": {"name": "open-hand-right-v1",
                                                       "sha256": None}})

@@ -53,6 +53,8 @@ class FitConfig:
     lr_scale : multiplies every Adam learning rate of both stages
     pose_weight, joint_limit_weight, shape_weight : prior weights; the Chamfer term is
         in cm², the pose prior dimensionless, the joint-limit penalty in rad²
+    keypoint_weight : weight of the keypoint term when :func:`fit_hand` is given target
+        keypoints: mean squared distance of the 21 joints to them, cm² (like the Chamfer)
     """
 
     num_inits: int = 4
@@ -65,6 +67,7 @@ class FitConfig:
     joint_limit_weight: float = 1.0
     shape_weight: float = 1.0e-3
     lr_scale: float = 1.0
+    keypoint_weight: float = 1.0
 
 
 @dataclass
@@ -315,14 +318,36 @@ def initial_parameters(hand: HandModel, targets: PartTargets, num_inits: int, pe
                           transl=transl.float().contiguous())
 
 
+PALM_KEYPOINTS = (0, 1, 5, 9, 13, 17)
+"""OpenPose rows of the wrist and the five finger bases: they move with the palm, so the
+initial wrist frame from keypoints weights them most."""
+
+
+def keypoint_frames(hand: HandModel, keypoints: torch.Tensor) -> list[tuple[NDArray, NDArray]]:
+    """Wrist frames (rotation (3, 3), wrist (3,) metres) that best put the rest hand's 21
+    joints on ``keypoints`` (G, 21, 3) metres, OpenPose order: a weighted Kabsch (palm rows
+    3×), the start of :func:`fit_hand` when it is given keypoints."""
+    pose = hand.hands_mean.detach().reshape(1, 45).float()
+    with torch.no_grad():
+        rest = hand(hand_pose=pose)
+    g = keypoints.shape[0]
+    weights = torch.ones(g, keypoints.shape[1])
+    weights[:, list(PALM_KEYPOINTS)] = 3.0
+    rot, t = kabsch(rest.joints[0].expand(g, -1, -1), keypoints.float(), weights)
+    wrist = (rot @ rest.joints16[0, 0][:, None])[..., 0] + t
+    return [(rot[i].numpy(), wrist[i].numpy()) for i in range(g)]
+
+
 def _cosine(steps: int) -> Callable[[int], float]:
     return lambda step: 0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * step / max(steps, 1)))
 
 
 def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
              config: FitConfig | None = None, seed: int | Sequence[int] = 0,
-             frames: list[tuple[ArrayLike, ArrayLike]] | None = None) -> FitOutput:
-    """Fit the hand model to part-labelled surface points, several grasps at once.
+             frames: list[tuple[ArrayLike, ArrayLike]] | None = None,
+             keypoints: ArrayLike | None = None) -> FitOutput:
+    """Fit the hand model to part-labelled surface points, several grasps at once; the
+    kept initialisation of each grasp is the one of lowest final Chamfer (plus keypoint term).
 
     Parameters
     ----------
@@ -338,6 +363,11 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
         ``g`` alone with ``seed[g]`` starts from the same state.
     frames : list of G (rotation (3, 3), wrist (3,) metres), optional
         Known wrist frames to start from instead of the part-centroid Kabsch pose.
+    keypoints : (G, 21, 3) float, metres, OpenPose order, optional
+        Target joints (e.g. an image network's joint head): both stages add
+        ``config.keypoint_weight`` × their mean squared distance (cm²) to the hand's joints,
+        and, without ``frames``, the fit starts from the wrist frame that best fits them
+        (:func:`keypoint_frames`).
 
     Returns
     -------
@@ -361,6 +391,15 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     targets = PartTargets(sub_points, sub_parts, np.asarray(hand.vertex_parts))
     inits = max(1, int(cfg.num_inits))
     batch_targets = targets.repeat(inits)
+    key_t: torch.Tensor | None = None
+    if keypoints is not None:
+        key_t = torch.as_tensor(np.asarray(keypoints, np.float32))
+        if key_t.shape != (len(points), 21, 3) or not bool(torch.isfinite(key_t).all()):
+            raise ValueError(f"keypoints must be finite ({len(points)}, 21, 3), "
+                             f"got {tuple(key_t.shape)}")
+        if frames is None:
+            frames = keypoint_frames(hand, key_t)  # type: ignore[assignment]
+        key_t = key_t.repeat_interleave(inits, 0)
     params = initial_parameters(hand, targets, inits, math.radians(cfg.perturb_deg), seed, frames)
     axes = torch.as_tensor(hand.joint_axes, dtype=torch.float32) if hand.joint_axes is not None else None
     limits = (torch.as_tensor(hand.joint_limits, dtype=torch.float32)
@@ -376,10 +415,13 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     calls = [0]
 
     def chamfer_cm2(p: HandParameters) -> torch.Tensor:
-        verts = skin(p.global_orient, p.hand_pose, p.betas, p.transl).vertices
+        out = skin(p.global_orient, p.hand_pose, p.betas, p.transl)
         refresh = calls[0] % cfg.match_every == 0
         calls[0] += 1
-        return skin_targets.chamfer(verts, refresh)[0] * CM2_PER_M2
+        e = skin_targets.chamfer(out.vertices, refresh)[0] * CM2_PER_M2
+        if key_t is not None:
+            e = e + cfg.keypoint_weight * CM2_PER_M2 * (out.joints - key_t).square().sum(-1).mean(1)
+        return e
 
     def full_energy(p: HandParameters) -> torch.Tensor:
         e = chamfer_cm2(p) + cfg.pose_weight * pose_prior(p.hand_pose, mean, comps)
@@ -401,8 +443,12 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     with torch.no_grad():
         out = hand(params.global_orient, params.hand_pose, params.betas, params.transl)
         chamfer, one_way = batch_targets.chamfer(out.vertices)
+        score = chamfer * CM2_PER_M2
+        if key_t is not None:
+            score = score + cfg.keypoint_weight * CM2_PER_M2 * (
+                out.joints - key_t).square().sum(-1).mean(1)
     g = len(points)
-    best = chamfer.reshape(g, inits).argmin(1) + torch.arange(g) * inits
+    best = score.reshape(g, inits).argmin(1) + torch.arange(g) * inits
     return FitOutput(params=params.select(best), vertices=out.vertices[best],
                      joints=out.joints[best], chamfer_m2=chamfer[best], fit_error_m=one_way[best])
 

@@ -81,6 +81,9 @@ class ReconstructorConfig:
         with gf-recon-v1: without the bound its object mesh was a sheet 14–37 cm from the
         root). None: the whole GF cube, unbounded
     fit : settings of the hand fit (default :data:`RECON_FIT`)
+    joint_head : when the network has a joint head (``model.joint_head``), fit the hand to
+        its 21 predicted joints as well as to the field's hand surface, starting from the
+        wrist frame they give (``fit.keypoint_weight`` weighs them)
     metrics : compute contact / penetration metrics
     """
 
@@ -93,6 +96,7 @@ class ReconstructorConfig:
     crop_scale: float = DEFAULT_CROP_SCALE
     object_radius_m: float | None = 0.25
     fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
+    joint_head: bool = True
     metrics: bool = True
 
 
@@ -209,6 +213,14 @@ class Reconstructor:
         with torch.no_grad():
             return self.net.encode(image_tensor, obj)
 
+    def predicted_joints(self, latent: torch.Tensor) -> NDArray[np.float64] | None:
+        """The joint head's 21 joints (21, 3) of a latent (1, D), metres, hand-root camera
+        frame, OpenPose order; None when the network has no joint head."""
+        if getattr(self.net, "joint_head", None) is None:
+            return None
+        with torch.no_grad():
+            return self.net.predict_joints(latent)[0].double().numpy() / GF_SCALE
+
     def _mesh(self, lf: LatentField, which: str, half_m: float):
         cfg = self.config
         half = min(half_m * GF_SCALE, 1.0)
@@ -286,7 +298,9 @@ class Reconstructor:
         fitted: FittedHand | None = None
         if fit_hand and len(hand_v) >= MIN_HAND_VERTICES:
             t = time.perf_counter()
-            out = fit_hand_model(self.hand, [hand_v], [parts], cfg.fit, seed=seed)
+            keypoints = self.predicted_joints(latent) if cfg.joint_head else None
+            out = fit_hand_model(self.hand, [hand_v], [parts], cfg.fit, seed=seed,
+                                 keypoints=None if keypoints is None else keypoints[None])
             p = out.params
             fitted = FittedHand(
                 params=HandParams(global_orient=p.global_orient[0].detach().numpy().astype(float),

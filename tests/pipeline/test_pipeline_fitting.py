@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 import trimesh
 
@@ -11,7 +12,7 @@ from model.geometry.sdf import SDFGrid
 from model.hand import load_hand_model
 from model.pipeline.energy import HandParameters
 from model.pipeline.evaluation import grasp_metrics
-from model.pipeline.fitting import FitConfig, fit_hand, kabsch
+from model.pipeline.fitting import FitConfig, fit_hand, kabsch, keypoint_frames
 from model.pipeline.refine import orient_normals, push_out, refine_hands, snap_to_contact
 
 torch.set_num_threads(1)
@@ -71,6 +72,42 @@ def test_fit_from_known_wrist_frames_with_the_generators_frame_settings() -> Non
     fit = fit_hand(hand, points, parts, GeneratorConfig().frame_fit, seed=0, frames=frames)
     error_cm = (fit.joints - truth.joints).norm(dim=-1).mean(-1) * 100
     assert float(error_cm.max()) <= 0.3, error_cm
+
+
+def test_keypoint_frames_recover_a_rest_hands_pose() -> None:
+    """The rest hand's joints, rotated and moved, give back that rotation and wrist."""
+    from model.geometry.transforms import axis_angle_to_matrix
+
+    hand = load_hand_model()
+    orient = torch.tensor([[0.7, -1.2, 0.4]])
+    with torch.no_grad():
+        moved = hand(orient, hand.hands_mean[None], transl=torch.tensor([[0.02, -0.03, 0.4]]))
+    (rot, wrist), = keypoint_frames(hand, moved.joints)
+    assert np.allclose(rot, axis_angle_to_matrix(orient[0]).numpy(), atol=1e-4)
+    assert np.allclose(wrist, moved.joints16[0, 0].numpy(), atol=1e-5)
+
+
+def test_fit_with_keypoints_corrects_a_wrong_part_labelled_target() -> None:
+    """Surface points whose part labels are scrambled mislead the Chamfer fit; the true
+    keypoints bring the joints back to within 2 cm (the image network's joint head, in reconstruction)."""
+    hand = load_hand_model()
+    truth, _, points, parts = _known_hands(hand, seed=2, g=2)
+    rng = np.random.default_rng(0)
+    scrambled = [rng.integers(0, 6, len(lab)) for lab in parts]
+    cfg = FitConfig(num_inits=2, rigid_steps=20, full_steps=80, num_points=600)
+    plain = fit_hand(hand, points, scrambled, cfg, seed=0)
+    guided = fit_hand(hand, points, scrambled, cfg, seed=0, keypoints=truth.joints.numpy())
+    plain_cm = (plain.joints - truth.joints).norm(dim=-1).mean(-1) * 100
+    guided_cm = (guided.joints - truth.joints).norm(dim=-1).mean(-1) * 100
+    assert float(guided_cm.max()) < 2.0 < 4.0 < float(plain_cm.min()), (plain_cm, guided_cm)
+
+
+def test_fit_refuses_keypoints_of_the_wrong_shape() -> None:
+    hand = load_hand_model()
+    _, _, points, parts = _known_hands(hand, seed=0, g=2)
+    with pytest.raises(ValueError, match="keypoints"):
+        fit_hand(hand, points, parts, FitConfig(num_inits=1, rigid_steps=1, full_steps=1),
+                 keypoints=np.zeros((2, 20, 3)))
 
 
 def _hand_in_box(depth_m: float):

@@ -56,6 +56,32 @@ def test_reconstruct_meshes_both_spheres_in_the_hand_root_frame(tiny_checkpoint:
     assert rec.info["task"] == "hand_object_reconstruction"
 
 
+def test_reconstruct_fits_the_hand_to_the_joint_head(tmp_path: Path) -> None:
+    """With a joint head, the fitted hand's joints follow its keypoints (here a posed hand
+    the sphere does not show); without it, the fit follows the sphere only."""
+    import torch
+
+    from model.hand import load_hand_model
+
+    hand = load_hand_model()
+    with torch.no_grad():
+        out = hand(torch.tensor([[0.3, -0.4, 1.2]]), hand.hands_mean[None])
+    joints = (out.joints[0] - out.joints16[0, 0]).numpy().astype(np.float64)  # root at 0
+    path = write_tiny_recon_checkpoint(tmp_path / "head.safetensors", joints_m=joints)
+    fit = FitConfig(num_inits=1, rigid_steps=20, full_steps=20, keypoint_weight=20.0)
+    errors = {}
+    for use in (True, False):
+        rec = Reconstructor.from_checkpoint(
+            path, config=ReconstructorConfig(resolution=32, fit=fit, joint_head=use, metrics=False))
+        res = rec.reconstruct(sphere_scene_image(), fit_hand=True, seed=0)
+        assert res.hand is not None
+        errors[use] = float(np.linalg.norm(res.hand.joints - joints, axis=1).mean())
+        if use:
+            head = rec.predicted_joints(rec.encode(rec.preprocess(sphere_scene_image())[0]))
+            assert head is not None and np.allclose(head, joints, atol=1e-5)
+    assert errors[True] < 0.01 < 0.03 < errors[False], errors
+
+
 def test_reconstruct_without_fit_and_same_seed_same_output(tiny_checkpoint: Path) -> None:
     rec = Reconstructor.from_checkpoint(tiny_checkpoint, config=FAST)
     image = sphere_scene_image()
