@@ -215,6 +215,8 @@ class ReconstructParams(BaseModel):
     model_config = ConfigDict(extra="forbid", protected_namespaces=())
 
     fit_hand: bool = Field(True, description="Fit the hand model (parameters, 21 joints).")
+    refine: bool = Field(True, description="Refine the fitted hand against the reconstructed "
+                                           "object (out of it, finger pads onto it).")
     units: Units = Field("m", description="Units of the response and of an uploaded object.")
     seed: int = Field(0, ge=0, le=MAX_SEED, description="Seeds the fit's initialisations.")
     model: str | None = Field(None, description="Reconstruction model from GET /models "

@@ -11,8 +11,12 @@ Pipeline (the paper's §3.3 and appendix; the image GF of :mod:`model.nets.image
 3. ``hand_mesh`` / ``object_mesh``: adaptive two-stage meshing of each SDF (bf16 autocast,
    4k-point chunks) in a box around the hand root; part labels at the hand vertices;
 4. ``fit`` (optional): per-part Chamfer fit of the hand model to the field's hand surface
-   (:func:`model.pipeline.fitting.fit_hand`), which also gives the 21 joints;
-5. ``metrics``: contact, penetration depth and intersection volume of the field's hand
+   (:func:`model.pipeline.fitting.fit_hand`) and to the network's joint head when it has
+   one, which also gives the 21 joints;
+5. ``refine`` (optional, with the fit): the fitted hand refined against the field's object
+   mesh (:func:`model.pipeline.refine.refine_hands`, the grasp Generator's refinement):
+   pushed out of it, its finger pads that are near it pulled onto its surface;
+6. ``metrics``: contact, penetration depth and intersection volume of the field's hand
    (and the fitted hand) against the field's object.
 
 **Frame and units of every output**: camera axes (OpenCV: x right, y down, z forward),
@@ -47,6 +51,7 @@ from model.pipeline.image_io import (
     square_box,
     to_tensor,
 )
+from model.pipeline.refine import CloudSDF, RefineConfig, refine_hands
 from model.pipeline.results import FittedHand, HandParams, ReconstructionResult
 
 TASK = "hand_object_reconstruction"
@@ -84,6 +89,11 @@ class ReconstructorConfig:
     joint_head : when the network has a joint head (``model.joint_head``), fit the hand to
         its 21 predicted joints as well as to the field's hand surface, starting from the
         wrist frame they give (``fit.keypoint_weight`` weighs them)
+    refine : refine the fitted hand against the field's object mesh (stage 5 of the module
+        doc); off gives the paper's GF-MANO
+    refine_config : settings of that refinement
+    refine_points : object-surface samples the refinement reads (its signed distance grid
+        and its snap to contact)
     metrics : compute contact / penetration metrics
     """
 
@@ -97,6 +107,9 @@ class ReconstructorConfig:
     object_radius_m: float | None = 0.25
     fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
     joint_head: bool = True
+    refine: bool = True
+    refine_config: RefineConfig = field(default_factory=RefineConfig)
+    refine_points: int = 3000
     metrics: bool = True
 
 
@@ -247,10 +260,24 @@ class Reconstructor:
                             resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
                             chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz)
 
+    def _refine(self, params: Any, obj_v: NDArray[np.float64], obj_f: NDArray[np.int64],
+                seed: int) -> tuple[Any, torch.Tensor, torch.Tensor]:
+        """The fitted hand (parameters (1, ·)) refined against the object mesh (metres):
+        new parameters, vertices (1, V, 3) and joints (1, 21, 3)."""
+        from model.geometry.sampling import sample_surface
+
+        points, normals, _ = sample_surface(obj_v, obj_f, self.config.refine_points, seed)
+        refined = refine_hands(self.hand, params, CloudSDF(points, normals),
+                               self.config.refine_config)[0]
+        with torch.no_grad():
+            o = self.hand(refined.global_orient, refined.hand_pose, refined.betas,
+                          refined.transl)
+        return refined, o.vertices, o.joints
+
     # ------------------------------------------------------------------ API
     def reconstruct(self, image: ArrayLike | Image.Image, object_points: ArrayLike | None = None,
-                    fit_hand: bool = True, box: Box | None = None, seed: int = 0
-                    ) -> ReconstructionResult:
+                    fit_hand: bool = True, box: Box | None = None, seed: int = 0,
+                    refine: bool | None = None) -> ReconstructionResult:
         """Reconstruct hand and object from one RGB image.
 
         Parameters
@@ -261,11 +288,15 @@ class Reconstructor:
             The known object's surface points in its own frame (any origin; centred here).
             Required by the known-object variant, ignored by the image-only networks.
         fit_hand : bool
-            Fit the hand model to the field's hand surface (parameters and 21 joints).
+            Fit the hand model to the field's hand surface (parameters and 21 joints), then
+            refine it against the object when ``config.refine``.
         box : (x0, y0, x1, y1), optional
             Tight pixel box around hand and object (default: the foreground box).
         seed : int
-            Seeds the object subsample and the fit's initialisations.
+            Seeds the object subsample, the fit's initialisations and the refinement's
+            object samples.
+        refine : bool, optional
+            Refine the fitted hand against the object (default: ``config.refine``).
 
         Returns
         -------
@@ -302,6 +333,12 @@ class Reconstructor:
             out = fit_hand_model(self.hand, [hand_v], [parts], cfg.fit, seed=seed,
                                  keypoints=None if keypoints is None else keypoints[None])
             p = out.params
+            timings["fit"] = time.perf_counter() - t
+            if (cfg.refine if refine is None else refine) and len(obj_f):
+                t = time.perf_counter()
+                p, vertices, joints = self._refine(p, obj_v, obj_f, seed)
+                out.vertices, out.joints = vertices, joints
+                timings["refine"] = time.perf_counter() - t
             fitted = FittedHand(
                 params=HandParams(global_orient=p.global_orient[0].detach().numpy().astype(float),
                                   hand_pose=p.hand_pose[0].detach().numpy().astype(float),
@@ -310,7 +347,6 @@ class Reconstructor:
                 vertices=out.vertices[0].detach().numpy().astype(np.float64),
                 faces=np.asarray(self.hand.faces), joints=out.joints[0].detach().numpy()
                 .astype(np.float64), fit_error_m=float(out.fit_error_m[0]))
-            timings["fit"] = time.perf_counter() - t
 
         metrics = fitted_metrics = None
         if cfg.metrics and len(obj_f) and len(hand_v) >= MIN_HAND_VERTICES:

@@ -82,6 +82,25 @@ def test_reconstruct_fits_the_hand_to_the_joint_head(tmp_path: Path) -> None:
     assert errors[True] < 0.01 < 0.03 < errors[False], errors
 
 
+def test_refinement_takes_the_fitted_hand_out_of_the_object(tiny_checkpoint: Path) -> None:
+    """The hand sphere overlaps the object sphere by 1.5 cm, so the hand fitted to it sinks
+    into the object; refined against the object mesh it sinks far less."""
+    from dataclasses import replace
+
+    fit = FitConfig(num_inits=1, rigid_steps=20, full_steps=20)
+    depth, volume = {}, {}
+    for refine in (False, True):
+        rec = Reconstructor.from_checkpoint(
+            tiny_checkpoint, config=replace(FAST, fit=fit, refine=refine))
+        res = rec.reconstruct(sphere_scene_image(), fit_hand=True, seed=0)
+        assert res.fitted_metrics is not None and res.hand is not None
+        assert ("refine" in res.timings) == refine
+        depth[refine] = res.fitted_metrics.penetration_depth_cm
+        volume[refine] = res.fitted_metrics.intersection_volume_cm3
+    assert depth[False] > 0.5 and depth[True] < 0.5 * depth[False], depth
+    assert volume[True] < 0.2 * volume[False], volume  # measured: 2.33 -> 0.34 cm, 36.5 -> 1.9 cm³
+
+
 def test_reconstruct_without_fit_and_same_seed_same_output(tiny_checkpoint: Path) -> None:
     rec = Reconstructor.from_checkpoint(tiny_checkpoint, config=FAST)
     image = sphere_scene_image()

@@ -135,6 +135,17 @@ def test_reconstruct_json_is_in_the_hand_root_frame(client: Any) -> None:
     assert body["timings_s"]["total"] >= body["timings_s"]["reconstruct"] > 0
 
 
+def test_reconstruct_refine_field_switches_the_refinement(client: Any) -> None:
+    timings = {}
+    for refine in ("true", "false"):
+        r = post(client, encode(SCENE), fields={"refine": refine})
+        assert r.status_code == 200, r.text
+        assert r.json()["hand"] is not None
+        timings[refine] = r.json()["timings_s"]
+    assert "refine" in timings["true"] and "refine" not in timings["false"]
+    assert post(client, encode(SCENE), fields={"refine": "maybe"}).status_code == 422
+
+
 def test_reconstruct_glb_and_no_fit(client: Any) -> None:
     r = post(client, encode(SCENE, "JPEG"), name="hand.jpg", fields={"fit_hand": "false"},
              headers={"Accept": "model/gltf-binary"})

@@ -83,6 +83,7 @@ _FORM_SCHEMA = {
                                   ".glb mesh or points, .xyz/.txt/.csv, .npy) in its own frame, "
                                   "in `units`."},
         "fit_hand": {"type": "boolean", "default": True},
+        "refine": {"type": "boolean", "default": True},
         "units": {"type": "string", "enum": ["m", "cm", "mm"], "default": "m"},
         "seed": {"type": "integer", "minimum": 0, "default": 0},
         "model": {"type": "string"},
@@ -190,7 +191,8 @@ def _job(job: ReconstructJob, image_data: bytes, object_data: bytes | None,
     decode_s = time.perf_counter() - start
     raise_if_cancelled()
     result = reconstructor.reconstruct(  # type: ignore[attr-defined]
-        image.rgb, object_points=object_points, fit_hand=params.fit_hand, seed=params.seed)
+        image.rgb, object_points=object_points, fit_hand=params.fit_hand, seed=params.seed,
+        refine=params.refine)
     raise_if_cancelled()
     timings = {"read": job.read_s, "queue": job.queue_s, "decode": decode_s}
     timings.update({stage if stage != "total" else "reconstruct": float(seconds)
