@@ -4,7 +4,10 @@ For every grasp of the split (its first render, cropped as at validation: the 1.
 around the projected hand and object), each checkpoint reconstructs hand and object
 (:class:`model.pipeline.reconstruct.Reconstructor`). Rows, per checkpoint: the field's
 meshes (``GF``, ``GF-2De``, ``+L`` from the checkpoint's config) and, when the hand is
-fitted, the fitted hand model (``… -MANO``, the paper's GF-MANO).
+fitted, the fitted hand model (``… -MANO``, the paper's GF-MANO; fitted to the field's hand
+surface and to the network's joint head where it has one) and that hand refined against the
+field's object mesh (``… -MANO+R``, beyond the paper:
+:meth:`~model.pipeline.reconstruct.Reconstructor.refine_result`).
 
 Columns (the paper's units):
 
@@ -139,6 +142,25 @@ def ground_truth(ds: ImageGraspDataset, i: int, hand: HandModel, object_meshes: 
             "object_points": np.asarray(arr["object_points"][g], np.float64)}
 
 
+def _fitted_row(row: _Row, res: Any, gt: dict[str, Any], gt_hand: NDArray, chamfer_points: int,
+                seed: int, seconds: float) -> None:
+    """Add one fitted hand (``res.hand``, not None) to a MANO row."""
+    assert res.hand is not None
+    fit_pts = _samples(res.hand.vertices, res.hand.faces, chamfer_points, seed)
+    fit_align = align_scale_translation(fit_pts, gt_hand, correspondences=False)
+    row.hand_cd.append(chamfer_distance_cm2(fit_pts, gt_hand))
+    row.hand_cd_aligned.append(chamfer_distance_cm2(fit_align.aligned, gt_hand))
+    row.joints.append(mean_joint_error_cm(res.hand.joints, gt["joints"]))
+    row.joints_aligned.append(mean_joint_error_cm(fit_align.apply(res.hand.joints), gt["joints"]))
+    if res.fitted_metrics is not None:
+        row.volume.append(res.fitted_metrics.intersection_volume_cm3)
+        row.depth.append(res.fitted_metrics.penetration_depth_cm)
+        row.contact.append(res.fitted_metrics.in_contact)
+    else:
+        row.no_object += 1
+    row.seconds.append(seconds)
+
+
 def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
                             split: str = "test", max_grasps: int | None = None,
                             chamfer_points: int = 30_000, seed: int = 0,
@@ -168,14 +190,16 @@ def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
             t = time.perf_counter()
             obj_pts = gt["object_points"] if rec.needs_object else None
             res = rec.reconstruct(gt["image"], object_points=obj_pts, fit_hand=True,
-                                  box=gt["box"], seed=seed + i)
+                                  box=gt["box"], seed=seed + i, refine=False)
             seconds = time.perf_counter() - t
             gf = rows.setdefault(label, _Row())
             mano = rows.setdefault(f"{label}-MANO", _Row())
+            refined = rows.setdefault(f"{label}-MANO+R", _Row())
             gf.seconds.append(seconds)
             if len(res.hand_faces) == 0:
                 gf.failed += 1
                 mano.failed += 1
+                refined.failed += 1
                 continue
             pred_hand = _samples(res.hand_vertices, res.hand_faces, chamfer_points, seed + i)
             align = align_scale_translation(pred_hand, gt_hand, correspondences=False)
@@ -193,21 +217,13 @@ def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
                 gf.contact.append(res.metrics.in_contact)
             if res.hand is None:
                 mano.failed += 1
+                refined.failed += 1
                 continue
-            fit_pts = _samples(res.hand.vertices, res.hand.faces, chamfer_points, seed + i)
-            fit_align = align_scale_translation(fit_pts, gt_hand, correspondences=False)
-            mano.hand_cd.append(chamfer_distance_cm2(fit_pts, gt_hand))
-            mano.hand_cd_aligned.append(chamfer_distance_cm2(fit_align.aligned, gt_hand))
-            mano.joints.append(mean_joint_error_cm(res.hand.joints, gt["joints"]))
-            mano.joints_aligned.append(mean_joint_error_cm(fit_align.apply(res.hand.joints),
-                                                           gt["joints"]))
-            if res.fitted_metrics is not None:
-                mano.volume.append(res.fitted_metrics.intersection_volume_cm3)
-                mano.depth.append(res.fitted_metrics.penetration_depth_cm)
-                mano.contact.append(res.fitted_metrics.in_contact)
-            else:
-                mano.no_object += 1
-            mano.seconds.append(seconds)
+            _fitted_row(mano, res, gt, gt_hand, chamfer_points, seed + i, seconds)
+            t = time.perf_counter()
+            res = rec.refine_result(res, seed=seed + i)
+            _fitted_row(refined, res, gt, gt_hand, chamfer_points, seed + i,
+                        seconds + time.perf_counter() - t)
         if progress is not None:
             progress(f"{i + 1}/{len(ds)} grasps")
     return {

@@ -260,19 +260,61 @@ class Reconstructor:
                             resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
                             chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz)
 
-    def _refine(self, params: Any, obj_v: NDArray[np.float64], obj_f: NDArray[np.int64],
-                seed: int) -> tuple[Any, torch.Tensor, torch.Tensor]:
-        """The fitted hand (parameters (1, ·)) refined against the object mesh (metres):
-        new parameters, vertices (1, V, 3) and joints (1, 21, 3)."""
-        from model.geometry.sampling import sample_surface
+    def _fitted_hand(self, params: Any, vertices: torch.Tensor, joints: torch.Tensor,
+                     fit_error_m: float) -> FittedHand:
+        """A :class:`FittedHand` from hand parameters (1, ·), vertices (1, V, 3) and joints
+        (1, 21, 3), torch, metres."""
+        def row(t: torch.Tensor) -> np.ndarray:
+            return t[0].detach().numpy().astype(np.float64)
 
+        return FittedHand(params=HandParams(global_orient=row(params.global_orient),
+                                            hand_pose=row(params.hand_pose),
+                                            betas=row(params.betas), transl=row(params.transl)),
+                          vertices=row(vertices), faces=np.asarray(self.hand.faces),
+                          joints=row(joints), fit_error_m=fit_error_m)
+
+    def _refine(self, fitted: FittedHand, obj_v: NDArray[np.float64], obj_f: NDArray[np.int64],
+                seed: int) -> FittedHand:
+        """The fitted hand refined against the object mesh (metres, the result's frame)."""
+        from model.geometry.sampling import sample_surface
+        from model.pipeline.energy import HandParameters
+
+        hp = fitted.params
+        params = HandParameters(*[torch.as_tensor(np.asarray(x, np.float32))[None]
+                                  for x in (hp.global_orient, hp.hand_pose, hp.betas, hp.transl)])
         points, normals, _ = sample_surface(obj_v, obj_f, self.config.refine_points, seed)
         refined = refine_hands(self.hand, params, CloudSDF(points, normals),
                                self.config.refine_config)[0]
         with torch.no_grad():
             o = self.hand(refined.global_orient, refined.hand_pose, refined.betas,
                           refined.transl)
-        return refined, o.vertices, o.joints
+        return self._fitted_hand(refined, o.vertices, o.joints, fitted.fit_error_m)
+
+    def refine_result(self, result: ReconstructionResult, seed: int = 0) -> ReconstructionResult:
+        """``result`` with its fitted hand refined against its object mesh (stage 5) and the
+        fitted hand's metrics recomputed; unchanged without a fitted hand or an object mesh.
+        ``reconstruct(..., refine=False)`` then this gives both hands of one reconstruction
+        (the evaluation's GF-MANO and GF-MANO+R rows)."""
+        from dataclasses import replace
+
+        from model.pipeline.evaluation import grasp_metrics
+
+        if result.hand is None or not len(result.object_faces):
+            return result
+        t = time.perf_counter()
+        timings = dict(result.timings)
+        hand = self._refine(result.hand, result.object_vertices, result.object_faces, seed)
+        timings["refine"] = extra = time.perf_counter() - t
+        fitted_metrics = None
+        if self.config.metrics:
+            t = time.perf_counter()
+            fitted_metrics = grasp_metrics(hand.vertices, hand.faces, self.hand.vertex_parts,
+                                           result.object_vertices, result.object_faces)
+            seconds = time.perf_counter() - t
+            timings["metrics"] = timings.get("metrics", 0.0) + seconds
+            extra += seconds
+        timings["total"] = timings.get("total", 0.0) + extra
+        return replace(result, hand=hand, fitted_metrics=fitted_metrics, timings=timings)
 
     # ------------------------------------------------------------------ API
     def reconstruct(self, image: ArrayLike | Image.Image, object_points: ArrayLike | None = None,
@@ -332,21 +374,13 @@ class Reconstructor:
             keypoints = self.predicted_joints(latent) if cfg.joint_head else None
             out = fit_hand_model(self.hand, [hand_v], [parts], cfg.fit, seed=seed,
                                  keypoints=None if keypoints is None else keypoints[None])
-            p = out.params
             timings["fit"] = time.perf_counter() - t
+            fitted = self._fitted_hand(out.params, out.vertices, out.joints,
+                                       float(out.fit_error_m[0]))
             if (cfg.refine if refine is None else refine) and len(obj_f):
                 t = time.perf_counter()
-                p, vertices, joints = self._refine(p, obj_v, obj_f, seed)
-                out.vertices, out.joints = vertices, joints
+                fitted = self._refine(fitted, obj_v, obj_f, seed)
                 timings["refine"] = time.perf_counter() - t
-            fitted = FittedHand(
-                params=HandParams(global_orient=p.global_orient[0].detach().numpy().astype(float),
-                                  hand_pose=p.hand_pose[0].detach().numpy().astype(float),
-                                  betas=p.betas[0].detach().numpy().astype(float),
-                                  transl=p.transl[0].detach().numpy().astype(float)),
-                vertices=out.vertices[0].detach().numpy().astype(np.float64),
-                faces=np.asarray(self.hand.faces), joints=out.joints[0].detach().numpy()
-                .astype(np.float64), fit_error_m=float(out.fit_error_m[0]))
 
         metrics = fitted_metrics = None
         if cfg.metrics and len(obj_f) and len(hand_v) >= MIN_HAND_VERTICES:

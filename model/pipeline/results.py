@@ -147,13 +147,14 @@ class ReconstructionResult:
     hand_vertices, hand_faces : hand surface extracted from the field (empty if none)
     hand_parts : (V,) int part label per hand vertex (0 palm .. 5 little)
     object_vertices, object_faces : object surface extracted from the field
-    hand : the hand model fitted to the field's hand surface (GF-MANO), or None when not
-        asked for or when there was no hand surface to fit
+    hand : the hand model fitted to the field's hand surface (GF-MANO) and, when asked for,
+        refined against the object mesh; None when not asked for or when there was no hand
+        surface to fit
     metrics : contact / penetration of the field's hand mesh against its object mesh
     fitted_metrics : the same for the fitted hand
     crop_box : (x0, y0, x1, y1) pixels of the input image the network saw
     timings : stage -> seconds (``preprocess``, ``encode``, ``hand_mesh``, ``object_mesh``,
-        ``fit``, ``metrics``, ``total``)
+        ``fit``, ``refine``, ``metrics``, ``total``)
     model : name, version, task and hand model of the checkpoint
     frame : :data:`RECONSTRUCTION_FRAME`
     """

@@ -99,6 +99,14 @@ def test_refinement_takes_the_fitted_hand_out_of_the_object(tiny_checkpoint: Pat
         volume[refine] = res.fitted_metrics.intersection_volume_cm3
     assert depth[False] > 0.5 and depth[True] < 0.5 * depth[False], depth
     assert volume[True] < 0.2 * volume[False], volume  # measured: 2.33 -> 0.34 cm, 36.5 -> 1.9 cm³
+    # Refining afterwards (the evaluation's GF-MANO+R row) gives the same hand.
+    rec = Reconstructor.from_checkpoint(tiny_checkpoint, config=replace(FAST, fit=fit))
+    inline = rec.reconstruct(sphere_scene_image(), fit_hand=True, seed=0)
+    after = rec.refine_result(rec.reconstruct(sphere_scene_image(), fit_hand=True, seed=0,
+                                              refine=False), seed=0)
+    assert inline.hand is not None and after.hand is not None
+    assert np.allclose(inline.hand.vertices, after.hand.vertices, atol=1e-6)
+    assert after.fitted_metrics == inline.fitted_metrics and "refine" in after.timings
 
 
 def test_reconstruct_without_fit_and_same_seed_same_output(tiny_checkpoint: Path) -> None:

@@ -42,12 +42,18 @@ def test_eval_reconstruct_writes_both_tables(tmp_path: Path) -> None:
     report = json.loads((tmp_path / "out" / "eval_reconstruct.json").read_text())
     assert report["grasps"] == 2 and report["split"] == "val"
     for key in ("aligned", "unaligned"):
-        assert set(report[key]) == {"GF", "GF-MANO"}
+        assert set(report[key]) == {"GF", "GF-MANO", "GF-MANO+R"}
         gf, mano = report[key]["GF"], report[key]["GF-MANO"]
+        refined = report[key]["GF-MANO+R"]
         assert gf["count"] + gf["failed"] == 2
         assert gf["hand CD mean cm2"] > 0 and gf["joint error cm"] is None
         assert mano["joint error cm"] > 0 and mano["object CD mean cm2"] is None
+        assert refined["count"] == mano["count"] and refined["joint error cm"] > 0
         assert 0.0 <= gf["contact ratio %"] <= 100.0
+    # The tiny scene's hand sphere overlaps the object: the refinement takes the fitted hand
+    # (mostly) out of it.
+    assert (report["aligned"]["GF-MANO+R"]["intersection volume cm3"]
+            < report["aligned"]["GF-MANO"]["intersection volume cm3"])
     # Alignment minimises the Chamfer distance (scale + translation ICP): never worse here.
     assert (report["aligned"]["GF"]["hand CD mean cm2"]
             <= report["unaligned"]["GF"]["hand CD mean cm2"] + 1e-9)
