@@ -64,6 +64,12 @@ RECON_FIT = {"num_inits": 2, "rigid_steps": 20, "full_steps": 80, "num_points": 
 """The hand fit's defaults here: lighter than :class:`FitConfig`'s (4 initialisations of
 30 + 120 steps on 800 points), which took 3.5 s of a 7.5 s ``POST /reconstruct`` on one
 shared thread (measured with the session-4 network, docs/MODEL_CARD.md)."""
+RECON_REFINE = {"contact_reach_m": 0.03, "snap_gap_m": 0.10}
+"""The refinement's defaults here, against :class:`RefineConfig`'s 2 cm reach and 3 cm snap:
+the image shows the hand holding the object, so a fitted hand up to 10 cm off the object
+mesh is moved onto it. Measured on 16 default-set test images with gf-recon-v1 (GF-MANO
+with the joint head, aligned): contact 68.8 % -> 81.3 %, intersection 0.22 -> 0.32 cm³,
+joint error 3.52 -> 3.64 cm (docs/MODEL_CARD.md)."""
 
 
 @dataclass
@@ -91,7 +97,7 @@ class ReconstructorConfig:
         wrist frame they give (``fit.keypoint_weight`` weighs them)
     refine : refine the fitted hand against the field's object mesh (stage 5 of the module
         doc); off gives the paper's GF-MANO
-    refine_config : settings of that refinement
+    refine_config : settings of that refinement (default :data:`RECON_REFINE`)
     refine_points : object-surface samples the refinement reads (its signed distance grid
         and its snap to contact)
     metrics : compute contact / penetration metrics
@@ -108,7 +114,7 @@ class ReconstructorConfig:
     fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
     joint_head: bool = True
     refine: bool = True
-    refine_config: RefineConfig = field(default_factory=RefineConfig)
+    refine_config: RefineConfig = field(default_factory=lambda: RefineConfig(**RECON_REFINE))
     refine_points: int = 3000
     metrics: bool = True
 

@@ -72,7 +72,8 @@ def test_reconstruct_fits_the_hand_to_the_joint_head(tmp_path: Path) -> None:
     errors = {}
     for use in (True, False):
         rec = Reconstructor.from_checkpoint(
-            path, config=ReconstructorConfig(resolution=32, fit=fit, joint_head=use, metrics=False))
+            path, config=ReconstructorConfig(resolution=32, fit=fit, joint_head=use, refine=False,
+                                             metrics=False))
         res = rec.reconstruct(sphere_scene_image(), fit_hand=True, seed=0)
         assert res.hand is not None
         errors[use] = float(np.linalg.norm(res.hand.joints - joints, axis=1).mean())
