@@ -1,11 +1,13 @@
-"""Figure for the README: input image | reconstructed hand + object | ground truth.
+"""Figure for the README: input | field meshes | returned hand and object | ground truth.
 
     python scripts/recon_figure.py --checkpoint model/checkpoints/gf-recon-v1.safetensors \
-        --data /work/data/small --split test --grasps 0 17 42 --out docs/figures/recon_example.png
+        --data /work/data/default --split test --grasps 0 5 9 --out docs/figures/recon_example.png
 
-Each row is one test grasp: the network's input crop, the field's hand (skin) and object
-(blue) meshes, and the ground-truth meshes, both rendered by the same virtual camera in
-the hand-root-relative camera frame (looking along +z, as the real camera, from 45 cm).
+Each row is one test grasp: the network's input crop; the field's hand (skin) and object
+(blue) meshes; the fitted and refined hand model (what ``POST /reconstruct`` returns as
+``hand``) with the field's object; and the ground-truth meshes, all rendered by the same
+virtual camera in the hand-root-relative camera frame (looking along +z, as the real
+camera, from 45 cm).
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ def main() -> None:
     tiles = []
     for i in args.grasps:
         gt = ground_truth(ds, i, rec.hand, {}, ids)
-        res = rec.reconstruct(gt["image"], box=gt["box"], fit_hand=False)
+        res = rec.reconstruct(gt["image"], box=gt["box"], fit_hand=True, seed=i)
         crop, _ = rec.preprocess(gt["image"], gt["box"])
         crop_img = (crop[0].numpy().transpose(1, 2, 0) * 255).astype(np.uint8)
         tiles.append(np.asarray(Image.fromarray(crop_img).resize((SIZE, SIZE))))
@@ -61,11 +63,15 @@ def main() -> None:
                 RenderMesh(res.hand_vertices, res.hand_faces, SKIN)]
         pred = [m for m in pred if len(m.faces)]
         tiles.append(_view(pred, target))
+        fitted = [RenderMesh(res.object_vertices, res.object_faces, BLUE)]
+        if res.hand is not None:
+            fitted.append(RenderMesh(res.hand.vertices, res.hand.faces, SKIN))
+        tiles.append(_view([m for m in fitted if len(m.faces)], target))
         truth = [RenderMesh(gt["object_vertices"], gt["object_faces"], BLUE),
                  RenderMesh(gt["hand_vertices"], gt["hand_faces"], SKIN)]
         tiles.append(_view(truth, target))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    save_png(args.out, image_grid(tiles, cols=3))
+    save_png(args.out, image_grid(tiles, cols=4))
     print(f"wrote {args.out}")
 
 

@@ -26,6 +26,7 @@ origin at the hand root (the wrist joint), metres — the paper's hand-root-cent
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,12 +65,6 @@ RECON_FIT = {"num_inits": 2, "rigid_steps": 20, "full_steps": 80, "num_points": 
 """The hand fit's defaults here: lighter than :class:`FitConfig`'s (4 initialisations of
 30 + 120 steps on 800 points), which took 3.5 s of a 7.5 s ``POST /reconstruct`` on one
 shared thread (measured with the session-4 network, docs/MODEL_CARD.md)."""
-RECON_REFINE = {"contact_reach_m": 0.03, "snap_gap_m": 0.10}
-"""The refinement's defaults here, against :class:`RefineConfig`'s 2 cm reach and 3 cm snap:
-the image shows the hand holding the object, so a fitted hand up to 10 cm off the object
-mesh is moved onto it. Measured on 16 default-set test images with gf-recon-v1 (GF-MANO
-with the joint head, aligned): contact 68.8 % -> 81.3 %, intersection 0.22 -> 0.32 cm³,
-joint error 3.52 -> 3.64 cm (docs/MODEL_CARD.md)."""
 
 
 @dataclass
@@ -87,17 +82,26 @@ class ReconstructorConfig:
     lipschitz : assumed gradient bound of the SDFs for adaptive meshing
     crop_scale : crop side / larger side of the hand+object box (training's mean)
     object_radius_m : the object SDF is read as "outside" farther than this from the hand
-        root (``max(sdf, |x| - r)``) and meshed in that cube: training queries lie in the
+        root (``max(sdf - level, |x| - r)``) and meshed in that cube: training queries lie in the
         hand+object box grown by 3 cm, and beyond it the field is unsupervised (measured
         with gf-recon-v1: without the bound its object mesh was a sheet 14–37 cm from the
         root). None: the whole GF cube, unbounded
+    object_level_m : the object surface is meshed where the object SDF equals this (metres;
+        negative: inside). The stage-2/3 training draws a quarter of its queries inside the
+        object, and the field then predicts "inside" where it is about a quarter sure: its
+        zero level set is a blob far larger than the object. Measured with gf-recon-v1 v1.1
+        on 32 val images, object Chamfer mean / median (cm², unaligned) at 0, -0.25, -0.5,
+        -0.75 mm: 137 / 105, 105 / 66, 119 / 31, 90 / 21 (largest side 27, 21, 13, 8 cm);
+        at -2 mm no object surface is left
     fit : settings of the hand fit (default :data:`RECON_FIT`)
     joint_head : when the network has a joint head (``model.joint_head``), fit the hand to
         its 21 predicted joints as well as to the field's hand surface, starting from the
         wrist frame they give (``fit.keypoint_weight`` weighs them)
     refine : refine the fitted hand against the field's object mesh (stage 5 of the module
         doc); off gives the paper's GF-MANO
-    refine_config : settings of that refinement (default :data:`RECON_REFINE`)
+    refine_config : settings of that refinement (the Generator's defaults: 2 cm reach, 3 cm
+        snap; a 3 cm reach and a 10 cm snap gave more contact, 97.5 against 92.5 %, but a
+        worse hand, on 40 test images with gf-recon-v1 v1.1, docs/MODEL_CARD.md)
     refine_points : object-surface samples the refinement reads (its signed distance grid
         and its snap to contact)
     metrics : compute contact / penetration metrics
@@ -111,10 +115,11 @@ class ReconstructorConfig:
     lipschitz: float = 1.0
     crop_scale: float = DEFAULT_CROP_SCALE
     object_radius_m: float | None = 0.25
+    object_level_m: float = -0.00075
     fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
     joint_head: bool = True
     refine: bool = True
-    refine_config: RefineConfig = field(default_factory=lambda: RefineConfig(**RECON_REFINE))
+    refine_config: RefineConfig = field(default_factory=RefineConfig)
     refine_points: int = 3000
     metrics: bool = True
 
@@ -249,18 +254,18 @@ class Reconstructor:
                             chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz)
 
     def _object_mesh(self, lf: LatentField):
-        radius = self.config.object_radius_m
-        if radius is None:
-            return self._mesh(lf, "object_sdf", OBJECT_BOX_M)
         cfg = self.config
         raw = lf.sdf("object_sdf")
-        r_gf = float(radius) * GF_SCALE
+        level = float(cfg.object_level_m) * GF_SCALE
+        radius = cfg.object_radius_m
+        r_gf = float(radius) * GF_SCALE if radius is not None else math.inf
 
         def bounded(points: np.ndarray) -> np.ndarray:
-            return np.maximum(raw(points), np.linalg.norm(points, axis=1) - r_gf
+            return np.maximum(raw(points) - level, np.linalg.norm(points, axis=1) - r_gf
                               ).astype(np.float32)
 
-        half = min(r_gf + 0.02, 1.0)  # a margin so the ball's surface is inside the box
+        # a margin so the ball's surface is inside the box
+        half = min(r_gf + 0.02, 1.0) if radius is not None else OBJECT_BOX_M * GF_SCALE
         bounds = (np.full(3, -half), np.full(3, half))
         return extract_mesh(bounded, bounds, mode=cfg.mode,  # type: ignore[arg-type]
                             resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,

@@ -83,6 +83,18 @@ def test_reconstruct_fits_the_hand_to_the_joint_head(tmp_path: Path) -> None:
     assert errors[True] < 0.01 < 0.03 < errors[False], errors
 
 
+def test_object_level_shrinks_the_object_surface(tiny_checkpoint: Path) -> None:
+    """``object_level_m`` meshes the object where its SDF equals that level: -1 cm on the
+    3.5 cm sphere leaves a 2.5 cm one."""
+    from dataclasses import replace
+
+    rec = Reconstructor.from_checkpoint(tiny_checkpoint,
+                                        config=replace(FAST, object_level_m=-0.01, metrics=False))
+    res = rec.reconstruct(sphere_scene_image(), fit_hand=False)
+    radius = np.linalg.norm(res.object_vertices - OBJECT_CENTRE_M, axis=1).mean()
+    assert abs(radius - (OBJECT_RADIUS_M - 0.01)) < 0.004, radius
+
+
 def test_refinement_takes_the_fitted_hand_out_of_the_object(tiny_checkpoint: Path) -> None:
     """The hand sphere overlaps the object sphere by 1.5 cm, so the hand fitted to it sinks
     into the object; refined against the object mesh it sinks far less."""
