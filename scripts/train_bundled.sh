@@ -73,7 +73,7 @@ graspfield train --config baseline-cpu --data "$DEFAULT" --out "$RUNS/baseline-v
 cp "$RUNS/gf-grasp-v12/bank.safetensors" model/checkpoints/gf-grasp-v1.safetensors
 mkdir -p model/checkpoints/baselines
 cp "$RUNS/baseline-v2/best.safetensors" model/checkpoints/baselines/baseline-v1.safetensors
-# 4. single-image reconstruction gf-recon-v1 (issue 7; docs/MODEL_CARD.md, gf-recon): 16 extra
+# 4. single-image reconstruction gf-recon-v1 v1.0 (issue 7; docs/MODEL_CARD.md, gf-recon): 16 extra
 #    random views per training grasp (~6 min), then GF+L in two stages on one torch thread:
 #    stage 1 the views preset with a joint head (4,000 of an 11,000-step schedule, ~14 min),
 #    stage 2 warm-started from it with a quarter of the queries inside the object (7,500
@@ -83,4 +83,9 @@ graspfield train --config gf-recon-cpu-views --data "$DATA" --out "$RUNS/gf-reco
   --steps 11000 --stop-at 4000
 graspfield train --config gf-recon-cpu-views-inside --data "$DATA" --out "$RUNS/gf-recon-v7" --bf16 \
   --threads 1 --steps 7500 --set train.init_from="$RUNS/gf-recon-v6/last.safetensors"
-cp "$RUNS/gf-recon-v7/last.safetensors" model/checkpoints/gf-recon-v1.safetensors
+# 4b. gf-recon-v1 v1.1 (bundled in session 15, replaces step 4's file): stage 3, warm-started from
+#     stage 2 on the default set (9,179 training grasps, one render each), 18,000 steps on one
+#     torch thread (~80 min at 60 grasps/s, evaluations on the other core).
+graspfield train --config gf-recon-cpu-views-inside --data "$DEFAULT" --out "$RUNS/gf-recon-v8" --bf16 \
+  --threads 1 --steps 18000 --set train.init_from="$RUNS/gf-recon-v7/last.safetensors"
+cp "$RUNS/gf-recon-v8/last.safetensors" model/checkpoints/gf-recon-v1.safetensors
