@@ -218,7 +218,8 @@ class ReconstructParams(BaseModel):
     refine: bool = Field(True, description="Refine the fitted hand against the reconstructed "
                                            "object (out of it, finger pads onto it).")
     units: Units = Field("m", description="Units of the response and of an uploaded object.")
-    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seeds the fit's initialisations.")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seeds the fit's initialisations and "
+                                                          "the refinement's object samples.")
     model: str | None = Field(None, description="Reconstruction model from GET /models "
                                                 "(default: the first one).")
 

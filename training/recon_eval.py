@@ -50,6 +50,7 @@ from model.metrics.reconstruction import (
 )
 from model.pipeline.image_io import project_points, tight_box
 from model.pipeline.reconstruct import Reconstructor
+from model.pipeline.results import ReconstructionResult
 from training.image_dataset import ImageGraspDataset, camera_root_transform
 
 COLUMNS = ("hand CD mean cm2", "hand CD median cm2", "joint error cm", "intersection volume cm3",
@@ -142,8 +143,8 @@ def ground_truth(ds: ImageGraspDataset, i: int, hand: HandModel, object_meshes: 
             "object_points": np.asarray(arr["object_points"][g], np.float64)}
 
 
-def _fitted_row(row: _Row, res: Any, gt: dict[str, Any], gt_hand: NDArray, chamfer_points: int,
-                seed: int, seconds: float) -> None:
+def _fitted_row(row: _Row, res: ReconstructionResult, gt: dict[str, Any], gt_hand: NDArray,
+                chamfer_points: int, seed: int, seconds: float) -> None:
     """Add one fitted hand (``res.hand``, not None) to a MANO row."""
     assert res.hand is not None
     fit_pts = _samples(res.hand.vertices, res.hand.faces, chamfer_points, seed)

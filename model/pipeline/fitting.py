@@ -414,7 +414,8 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
     skin_targets = batch_targets.on_rows(skin.vertex_ids)
     calls = [0]
 
-    def chamfer_cm2(p: HandParameters) -> torch.Tensor:
+    def data_cm2(p: HandParameters) -> torch.Tensor:
+        """Per-part Chamfer (cm²), plus the keypoint term when keypoints are given."""
         out = skin(p.global_orient, p.hand_pose, p.betas, p.transl)
         refresh = calls[0] % cfg.match_every == 0
         calls[0] += 1
@@ -424,7 +425,7 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
         return e
 
     def full_energy(p: HandParameters) -> torch.Tensor:
-        e = chamfer_cm2(p) + cfg.pose_weight * pose_prior(p.hand_pose, mean, comps)
+        e = data_cm2(p) + cfg.pose_weight * pose_prior(p.hand_pose, mean, comps)
         e = e + cfg.shape_weight * shape_prior(p.betas)
         if axes is not None and limits is not None:
             e = e + cfg.joint_limit_weight * joint_limit_penalty(p.hand_pose, axes, limits)
@@ -432,7 +433,7 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
 
     params.frozen = {"hand_pose", "betas"}
     k = cfg.lr_scale
-    optimise(params, chamfer_cm2, cfg.rigid_steps,
+    optimise(params, data_cm2, cfg.rigid_steps,
              lr={"global_orient": 0.04 * k, "transl": 0.004 * k},
              schedule=_cosine(cfg.rigid_steps))
     params.frozen = set()
