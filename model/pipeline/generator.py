@@ -860,10 +860,8 @@ class Generator:
     def _to_caller(self, d: _Decoded, params: Any, hand_v: NDArray, joints: NDArray,
                    fit_error: float, centre: NDArray, metrics: Any, before: Any) -> Grasp:
         # Only the translation changes between the object-centric and the caller's frame.
-        hp = HandParams(global_orient=params.global_orient[0].numpy().astype(np.float64),
-                        hand_pose=params.hand_pose[0].numpy().astype(np.float64),
-                        betas=params.betas[0].numpy().astype(np.float64),
-                        transl=params.transl[0].numpy().astype(np.float64) + centre)
+        hp = HandParams.from_tensors(params)
+        hp.transl = hp.transl + centre
         hand = FittedHand(params=hp, vertices=hand_v + centre, faces=np.asarray(self.hand.faces),
                           joints=joints.astype(np.float64) + centre, fit_error_m=fit_error)
         return Grasp(seed=d.seed, gf_hand_vertices=d.vertices_m.astype(np.float64) + centre,

@@ -275,14 +275,11 @@ class Reconstructor:
                      fit_error_m: float) -> FittedHand:
         """A :class:`FittedHand` from hand parameters (1, ·), vertices (1, V, 3) and joints
         (1, 21, 3), torch, metres."""
-        def row(t: torch.Tensor) -> np.ndarray:
-            return t[0].detach().numpy().astype(np.float64)
-
-        return FittedHand(params=HandParams(global_orient=row(params.global_orient),
-                                            hand_pose=row(params.hand_pose),
-                                            betas=row(params.betas), transl=row(params.transl)),
-                          vertices=row(vertices), faces=np.asarray(self.hand.faces),
-                          joints=row(joints), fit_error_m=fit_error_m)
+        return FittedHand(params=HandParams.from_tensors(params),
+                          vertices=vertices[0].detach().numpy().astype(np.float64),
+                          faces=np.asarray(self.hand.faces),
+                          joints=joints[0].detach().numpy().astype(np.float64),
+                          fit_error_m=fit_error_m)
 
     def _refine(self, fitted: FittedHand, obj_v: NDArray[np.float64], obj_f: NDArray[np.int64],
                 seed: int) -> FittedHand:
@@ -290,9 +287,7 @@ class Reconstructor:
         from model.geometry.sampling import sample_surface
         from model.pipeline.energy import HandParameters
 
-        hp = fitted.params
-        params = HandParameters(*[torch.as_tensor(np.asarray(x, np.float32))[None]
-                                  for x in (hp.global_orient, hp.hand_pose, hp.betas, hp.transl)])
+        params = HandParameters(**fitted.params.to_tensors())
         points, normals, _ = sample_surface(obj_v, obj_f, self.config.refine_points, seed)
         refined = refine_hands(self.hand, params, CloudSDF(points, normals),
                                self.config.refine_config)[0]

@@ -7,6 +7,7 @@ otherwise; the service converts to the caller's units at the edge.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +31,22 @@ class HandParams:
 
     def as_dict(self) -> dict[str, list[float]]:
         return {k: np.asarray(getattr(self, k), dtype=float).tolist()
+                for k in ("global_orient", "hand_pose", "betas", "transl")}
+
+    @classmethod
+    def from_tensors(cls, params: Any, index: int = 0) -> HandParams:
+        """Row ``index`` of batched torch parameters (``global_orient`` (B, 3), ``hand_pose``
+        (B, 45), ``betas`` (B, 10), ``transl`` (B, 3), e.g.
+        :class:`model.pipeline.energy.HandParameters`), as float64 numpy."""
+        return cls(*[getattr(params, k)[index].detach().numpy().astype(np.float64)
+                     for k in ("global_orient", "hand_pose", "betas", "transl")])
+
+    def to_tensors(self) -> dict[str, Any]:
+        """The parameters as float32 torch tensors with a batch of one (keyword arguments of
+        :class:`model.pipeline.energy.HandParameters` and of the hand model)."""
+        import torch
+
+        return {k: torch.as_tensor(np.asarray(getattr(self, k), np.float32))[None]
                 for k in ("global_orient", "hand_pose", "betas", "transl")}
 
 
