@@ -27,7 +27,7 @@ import json
 import math
 import random
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
@@ -57,7 +57,8 @@ STATE_KEY = "graspfield_train_state"
 FIELD_BATCH_KEYS = ("query_points", "hand_sdf", "object_sdf", "hand_part")
 
 
-def init_weights(net: nn.Module, path: Path) -> dict[str, list[str]]:
+def init_weights(net: nn.Module, path: Path, modules: Sequence[str] | None = None
+                 ) -> dict[str, list[str]]:
     """Warm-start ``net`` from the weights of the checkpoint ``path`` (``train.init_from``).
 
     Only the weights move over (not the optimiser, schedule or step: the run starts at step
@@ -66,6 +67,9 @@ def init_weights(net: nn.Module, path: Path) -> dict[str, list[str]]:
     checkpoint tensors ``net`` has no place for are left out. A grasp bank (``bank_*``
     buffers, fitted after training by ``graspfield fit-prior --bank``) is not carried over:
     the warm-started network starts without one, so a bundled (banked) file can seed a run.
+    ``modules`` (``train.init_modules``), when given, copies only the tensors of those
+    top-level modules (e.g. ``["image_encoder", "joint_head"]``: a trained image encoder
+    under a fresh decoder of any shape); the rest of ``net`` keeps its initialisation.
 
     Returns
     -------
@@ -78,12 +82,20 @@ def init_weights(net: nn.Module, path: Path) -> dict[str, list[str]]:
     CheckpointError
         The file is not a checkpoint of this format or hand model.
     ValueError
-        A tensor has another shape in ``net`` than in the checkpoint, or nothing fits.
+        A tensor has another shape in ``net`` than in the checkpoint, nothing fits, or a
+        name in ``modules`` is not a top-level module of ``net``.
     """
     from model.checkpoint import load_checkpoint
 
     source = {k: v for k, v in load_checkpoint(path).model.state_dict().items()
               if not k.startswith("bank_")}
+    if modules is not None:
+        wanted = [str(m) for m in modules]
+        unknown = sorted(set(wanted) - {name for name, _ in net.named_children()})
+        if unknown:
+            raise ValueError(f"init_modules {unknown}: not modules of this network (it has "
+                             f"{sorted(name for name, _ in net.named_children())})")
+        source = {k: v for k, v in source.items() if k.split(".", 1)[0] in wanted}
     target = net.state_dict()
     bad = [k for k, v in source.items() if k in target and target[k].shape != v.shape]
     if bad:
@@ -192,7 +204,8 @@ class Trainer:
         self.net = build_model(self.config).to(self.dist.device)
         self.init_report: dict[str, list[str]] = {"missing": [], "unused": []}
         if tcfg.get("init_from"):
-            self.init_report = init_weights(self.net, Path(tcfg["init_from"]))
+            self.init_report = init_weights(self.net, Path(tcfg["init_from"]),
+                                            tcfg.get("init_modules"))
         self.model: nn.Module = self.net
         if self.dist.enabled:
             self.model = DistributedDataParallel(

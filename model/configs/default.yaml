@@ -41,6 +41,8 @@ train:
   log_every: 10
   val_every: 2000
   ckpt_every: 1000
+  init_from: null         # warm start: a checkpoint whose matching tensors are copied
+  init_modules: null      # with init_from: copy only these top-level modules, e.g. [image_encoder]
 losses:
   kl: {weight: 0.1, start: 0.1666667, ramp: 0.1666667}
   part: {weight: 0.1, start: 0.9230769}      # on for the last 1/13 (paper: 100 of 1300 epochs)

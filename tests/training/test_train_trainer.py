@@ -213,6 +213,33 @@ def test_init_from_warm_starts_the_weights_and_keeps_a_new_head_fresh(
         Trainer(wide, fake_dataset, tmp_path / "wide", progress=False)
 
 
+def test_init_modules_copies_only_the_named_modules(
+        fake_dataset: Path, tiny_preset: Path, tmp_path: Path) -> None:
+    """``train.init_modules``: only those top-level modules are copied, so the others may
+    change shape (a wider decoder under a warm encoder); an unknown name is refused."""
+    import pytest
+
+    cfg = load_config(tiny_preset)
+    Trainer(cfg, fake_dataset, tmp_path / "src", progress=False).fit()
+    src = load_checkpoint(tmp_path / "src" / "last.safetensors").model.state_dict()
+    warm = json.loads(json.dumps(cfg))
+    warm["train"]["init_from"] = str(tmp_path / "src" / "last.safetensors")
+    warm["train"]["init_modules"] = ["object_encoder"]
+    warm["model"]["decoder"]["width"] = 2 * int(cfg["model"]["decoder"].get("width", 512))
+    t = Trainer(warm, fake_dataset, tmp_path / "warm", seed=3, progress=False)
+    state = t.net.state_dict()
+    copied = [k for k in src if k.startswith("object_encoder.")]
+    assert copied and all(torch.equal(state[k], src[k]) for k in copied)
+    assert all(k.startswith("object_encoder.") for k in src if k not in t.init_report["missing"]
+               and k in state and not k.startswith("bank_"))
+    others = [k for k in src if k.startswith("hand_encoder.") and state[k].numel() > 1]
+    assert others and not all(torch.equal(state[k], src[k]) for k in others)
+    bad = json.loads(json.dumps(warm))
+    bad["train"]["init_modules"] = ["image_encoder"]
+    with pytest.raises(ValueError, match="init_modules"):
+        Trainer(bad, fake_dataset, tmp_path / "bad", progress=False)
+
+
 def test_skeleton_part_head_trains_its_joints(fake_dataset: Path, tiny_preset: Path,
                                               tmp_path: Path) -> None:
     """``decoder.part_joints``: the joint head is supervised (``joints`` loss, hand frame)
