@@ -89,3 +89,19 @@ graspfield train --config gf-recon-cpu-views-inside --data "$DATA" --out "$RUNS/
 graspfield train --config gf-recon-cpu-views-inside --data "$DEFAULT" --out "$RUNS/gf-recon-v8" --bf16 \
   --threads 1 --steps 18000 --set train.init_from="$RUNS/gf-recon-v7/last.safetensors"
 cp "$RUNS/gf-recon-v8/last.safetensors" model/checkpoints/gf-recon-v1.safetensors
+# 4c. gf-recon-v1 v1.2 (bundled in session 16, replaces step 4b's file): stage 4, stage 3 continued
+#     at half the lr with every loss on from step 0, stopped at step 6,750 of its 20,000-step
+#     schedule (~26 min; the val joint head had stopped falling at 64 px), then stage 5 on
+#     128-px crops of the 256-px renders (11,000 steps, ~60 min at 50 grasps/s), then stage 6,
+#     the same at lr 5e-4 (5,000 steps, ~27 min); one thread each.
+ON0=(--set losses.penetration.start=0 --set losses.contact.start=0 --set losses.part.start=0)
+graspfield train --config gf-recon-cpu-views-inside --data "$DEFAULT" --out "$RUNS/gf-recon-v9" --bf16 \
+  --threads 1 --steps 20000 --stop-at 6750 --set train.init_from="$RUNS/gf-recon-v8/last.safetensors" \
+  --set train.lr=1e-3 "${ON0[@]}"
+graspfield train --config gf-recon-cpu-views-inside --data "$DEFAULT" --out "$RUNS/gf-recon-v10b" --bf16 \
+  --threads 1 --steps 11000 --set train.init_from="$RUNS/gf-recon-v9/last.safetensors" \
+  --set train.lr=1e-3 --set data.image_size=128 "${ON0[@]}"
+graspfield train --config gf-recon-cpu-views-inside --data "$DEFAULT" --out "$RUNS/gf-recon-v11" --bf16 \
+  --threads 1 --steps 5000 --set train.init_from="$RUNS/gf-recon-v10b/last.safetensors" \
+  --set train.lr=5e-4 --set data.image_size=128 "${ON0[@]}"
+cp "$RUNS/gf-recon-v11/last.safetensors" model/checkpoints/gf-recon-v1.safetensors

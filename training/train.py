@@ -90,7 +90,7 @@ def init_weights(net: nn.Module, path: Path, modules: Sequence[str] | None = Non
     source = {k: v for k, v in load_checkpoint(path).model.state_dict().items()
               if not k.startswith("bank_")}
     if modules is not None:
-        wanted = [str(m) for m in modules]
+        wanted = [modules] if isinstance(modules, str) else [str(m) for m in modules]
         unknown = sorted(set(wanted) - {name for name, _ in net.named_children()})
         if unknown:
             raise ValueError(f"init_modules {unknown}: not modules of this network (it has "
@@ -203,6 +203,9 @@ class Trainer:
         torch.manual_seed(self.seed)
         self.net = build_model(self.config).to(self.dist.device)
         self.init_report: dict[str, list[str]] = {"missing": [], "unused": []}
+        if tcfg.get("init_modules") is not None and not tcfg.get("init_from"):
+            raise ValueError("train.init_modules needs train.init_from (the checkpoint to copy "
+                             "those modules from)")
         if tcfg.get("init_from"):
             self.init_report = init_weights(self.net, Path(tcfg["init_from"]),
                                             tcfg.get("init_modules"))

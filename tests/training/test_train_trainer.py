@@ -234,10 +234,17 @@ def test_init_modules_copies_only_the_named_modules(
                and k in state and not k.startswith("bank_"))
     others = [k for k in src if k.startswith("hand_encoder.") and state[k].numel() > 1]
     assert others and not all(torch.equal(state[k], src[k]) for k in others)
+    one = json.loads(json.dumps(warm))
+    one["train"]["init_modules"] = "object_encoder"  # a lone name, as --set gives it
+    state = Trainer(one, fake_dataset, tmp_path / "one", seed=3, progress=False).net.state_dict()
+    assert all(torch.equal(state[k], src[k]) for k in copied)
     bad = json.loads(json.dumps(warm))
     bad["train"]["init_modules"] = ["image_encoder"]
     with pytest.raises(ValueError, match="init_modules"):
         Trainer(bad, fake_dataset, tmp_path / "bad", progress=False)
+    bad["train"]["init_from"] = None
+    with pytest.raises(ValueError, match="needs train.init_from"):
+        Trainer(bad, fake_dataset, tmp_path / "bad2", progress=False)
 
 
 def test_skeleton_part_head_trains_its_joints(fake_dataset: Path, tiny_preset: Path,
