@@ -92,7 +92,9 @@ class ReconstructorConfig:
         zero level set is a blob far larger than the object. Measured with gf-recon-v1 v1.1
         on 32 val images, object Chamfer mean / median (cm², unaligned) at 0, -0.25, -0.5,
         -0.75 mm: 137 / 105, 105 / 66, 119 / 31, 90 / 21 (largest side 27, 21, 13, 8 cm);
-        at -2 mm no object surface is left
+        at -2 mm no object surface is left. v1.2 (default -0.5 mm): -0.75 mm left its refined
+        hand touching the object in 65 % of 20 val images, -0.5 mm in 90 % (hand Chamfer
+        1.31 against 1.38 cm², aligned; docs/MODEL_CARD.md)
     fit : settings of the hand fit (default :data:`RECON_FIT`)
     joint_head : when the network has a joint head (``model.joint_head``), fit the hand to
         its 21 predicted joints as well as to the field's hand surface, starting from the
@@ -115,7 +117,7 @@ class ReconstructorConfig:
     lipschitz: float = 1.0
     crop_scale: float = DEFAULT_CROP_SCALE
     object_radius_m: float | None = 0.25
-    object_level_m: float = -0.00075
+    object_level_m: float = -0.0005
     fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
     joint_head: bool = True
     refine: bool = True
