@@ -8,7 +8,8 @@
 # bundled v1.1's stage-3 run by default) under a fresh decoder: from scratch, 2,500 CPU steps do
 # not get the encoder reading the image (val joint head 8.7-10 cm, the mean hand; measured), and
 # the comparison would be between four mean blobs. Each step writes to disk; re-run a line after a
-# kill with --resume. Measured: ~10-17 min per variant on 1 thread, ~28 min for the evaluation.
+# kill with --resume. Measured (session 16): 13-14 min per variant on 1 thread, 23 min for the
+# evaluation of 20 images, with the object then meshed at -0.75 mm (now -0.5 mm by default).
 set -euo pipefail
 DATA=${DATA:-/work/data/default}
 RUNS=${RUNS:-runs}
