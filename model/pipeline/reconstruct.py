@@ -263,11 +263,13 @@ class Reconstructor:
         r_gf = float(radius) * GF_SCALE if radius is not None else math.inf
 
         def bounded(points: np.ndarray) -> np.ndarray:
-            return np.maximum(raw(points) - level, np.linalg.norm(points, axis=1) - r_gf
-                              ).astype(np.float32)
+            values = raw(points) - level
+            if radius is not None:
+                values = np.maximum(values, np.linalg.norm(points, axis=1) - r_gf)
+            return values.astype(np.float32)
 
-        # a margin so the ball's surface is inside the box
-        half = min(r_gf + 0.02, 1.0) if radius is not None else OBJECT_BOX_M * GF_SCALE
+        # a margin so the ball's surface is inside the box; unbounded: the whole GF cube
+        half = min(r_gf + 0.02, OBJECT_BOX_M * GF_SCALE)
         bounds = (np.full(3, -half), np.full(3, half))
         return extract_mesh(bounded, bounds, mode=cfg.mode,  # type: ignore[arg-type]
                             resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,

@@ -93,6 +93,11 @@ def test_object_level_shrinks_the_object_surface(tiny_checkpoint: Path) -> None:
     res = rec.reconstruct(sphere_scene_image(), fit_hand=False)
     radius = np.linalg.norm(res.object_vertices - OBJECT_CENTRE_M, axis=1).mean()
     assert abs(radius - (OBJECT_RADIUS_M - 0.01)) < 0.004, radius
+    # unbounded (no ball around the root): the same surface, meshed in the whole GF cube
+    rec.config = replace(rec.config, object_radius_m=None)
+    res = rec.reconstruct(sphere_scene_image(), fit_hand=False)
+    radius = np.linalg.norm(res.object_vertices - OBJECT_CENTRE_M, axis=1).mean()
+    assert abs(radius - (OBJECT_RADIUS_M - 0.01)) < 0.004, radius
 
 
 def test_refinement_takes_the_fitted_hand_out_of_the_object(tiny_checkpoint: Path) -> None:
