@@ -7,7 +7,9 @@
 Compares, in one process and interleaved (so machine load hits all alike): the fp32
 evaluator, bfloat16 under autocast, and the fused bfloat16 path the pipeline uses
 (``model.pipeline.field._BranchEvaluator``). Prints queries/s, the ratio to autocast and
-the largest hand-SDF difference to fp32 (GF units).
+the largest hand-SDF difference to fp32 (GF units), and which precision the pipeline picks
+on this machine (``model.runtime.resolve_bf16``: bfloat16 only where the CPU has AMX or
+AVX-512 BF16) with its speed against the other.
 """
 
 from __future__ import annotations
@@ -56,6 +58,13 @@ def main() -> None:
                 rates[name] = max(rates.get(name, 0.0), n / (time.perf_counter() - start))
         print(f"chunk {args.chunk}, {args.threads} thread(s), fused available: "
               f"{paths['bf16 fused'].fused}")
+        from model.runtime import cpu_flags, native_bf16, resolve_bf16
+
+        picked = "bf16 fused" if resolve_bf16(None) else "fp32"
+        other = "fp32" if picked != "fp32" else "bf16 fused"
+        native = sorted(cpu_flags() & {"amx_bf16", "avx512_bf16", "avx512f", "avx2"})
+        print(f"native bf16: {native_bf16()} (flags: {', '.join(native) or 'none'}); "
+              f"the pipeline runs {picked}: {rates[picked] / rates[other]:.2f}x {other}")
         for name, ev in paths.items():
             diff = float((ev(points)[0] - ref).abs().max())
             print(f"{name:14s} {rates[name]:9.0f} queries/s  "

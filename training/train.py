@@ -48,6 +48,7 @@ from model.checkpoint import load_checkpoint, save_checkpoint
 from model.config import GF_SCALE
 from model.nets import build_model
 from model.nets.baseline import BaselineVAE
+from model.runtime import native_bf16
 from training import losses as L
 from training.dataset import GraspShardDataset, manifest_info
 from training.distributed import DistInfo, barrier, cleanup, setup_distributed
@@ -158,6 +159,13 @@ class Trainer:
         self.seed = int(seed)
         self.progress = progress
         self.dist: DistInfo = setup_distributed(device)
+        if self.bf16 and not native_bf16(self.dist.device):
+            import warnings
+
+            warnings.warn(f"bf16 autocast on {self.dist.device} without native bfloat16 "
+                          "(x86: AMX or AVX-512 BF16; model.runtime.native_bf16): it is "
+                          "emulated and slower than float32 here (6.5x on an AVX2 CPU)",
+                          RuntimeWarning, stacklevel=2)
         tcfg = self.config["train"]
         dcfg = self.config["data"]
         self.kind = self.config["model"].get("type", "gf_vae")

@@ -49,6 +49,7 @@ from model.pipeline.field import (
 from model.pipeline.fitting import FitConfig, fit_hand
 from model.pipeline.refine import CloudSDF, RefineConfig, estimate_normals, orient_normals, refine_hands
 from model.pipeline.results import FittedHand, GenerationResult, Grasp, HandParams
+from model.runtime import with_precision
 
 MIN_HAND_VERTICES = 50
 
@@ -104,7 +105,9 @@ class GeneratorConfig:
         Val split (30 objects x 5, GF column, same seeds; support rule on): without this
         screen simulation 2.04 cm, volume 2.65 cm³; at 5 mm 2.32 cm, 2.31 cm³; at 10 mm
         2.18 cm, 2.39 cm³ (``runs/eval14/val_*``)
-    bf16 : bfloat16 autocast for the decoder
+    bf16 : bfloat16 for the decoder; None (the default): where the hardware computes it
+        natively, float32 elsewhere (:func:`model.runtime.resolve_bf16`; emulated bfloat16
+        made a grasp 4-5x slower on an AVX2-only CPU)
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
         the very mesh of 1.0 (same vertices, same Chamfer to the dense mesh) on six test
@@ -183,7 +186,7 @@ class GeneratorConfig:
     bank_whole_max_depth_m: float = 0.01
     palm_reach_m: float = 0.05
     frame_max_depth_m: float = 0.01
-    bf16: bool = True
+    bf16: bool | None = None
     chunk_size: int = 4096
     lipschitz: float = 0.25
     fit: FitConfig = field(default_factory=FitConfig)
@@ -276,7 +279,7 @@ class Generator:
         self.net = net.eval()
         self.metadata = dict(metadata or {})
         self.hand = hand or load_hand_model()
-        self.config = config or GeneratorConfig()
+        self.config = with_precision(config or GeneratorConfig(), self.net)
         if self.config.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, "
                              f"got {self.config.sampler!r}")

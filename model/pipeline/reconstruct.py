@@ -54,6 +54,7 @@ from model.pipeline.image_io import (
 )
 from model.pipeline.refine import CloudSDF, RefineConfig, refine_hands
 from model.pipeline.results import FittedHand, HandParams, ReconstructionResult
+from model.runtime import with_precision
 
 TASK = "hand_object_reconstruction"
 HAND_BOX_M = 0.25
@@ -77,7 +78,8 @@ class ReconstructorConfig:
         latency: the second stage re-grids the hand's own box, ~3 mm spacing)
     initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
     mode : "adaptive" or "dense" (the paper's two 128³ grids)
-    bf16 : bfloat16 autocast of the decoder's hidden layers
+    bf16 : bfloat16 for the decoder's hidden layers; None (the default): where the hardware
+        computes it natively, float32 elsewhere (:func:`model.runtime.resolve_bf16`)
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the SDFs for adaptive meshing
     crop_scale : crop side / larger side of the hand+object box (training's mean)
@@ -112,7 +114,7 @@ class ReconstructorConfig:
     resolution: int = 64
     initial_resolution: int = 32
     mode: str = "adaptive"
-    bf16: bool = True
+    bf16: bool | None = None
     chunk_size: int = 4096
     lipschitz: float = 1.0
     crop_scale: float = DEFAULT_CROP_SCALE
@@ -157,7 +159,7 @@ class Reconstructor:
         self.net = net.eval()
         self.metadata = dict(metadata or {})
         self.hand = hand or load_hand_model()
-        self.config = config or ReconstructorConfig()
+        self.config = with_precision(config or ReconstructorConfig(), self.net)
         data_cfg = (self.metadata.get("config") or {}).get("data", {})
         self.image_size = int(data_cfg.get("image_size", 128))
         self.num_object_points = int(data_cfg.get("object_points", 1024))

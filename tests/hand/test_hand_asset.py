@@ -148,7 +148,9 @@ def test_bundled_asset_is_what_the_script_builds(tmp_path):
         for key in old.files:
             a, b = new[key], old[key]
             assert a.shape == b.shape and a.dtype == b.dtype, key
-            if np.issubdtype(b.dtype, np.floating):
+            if key == "hands_components":
+                _assert_same_pca(a, b)
+            elif np.issubdtype(b.dtype, np.floating):
                 np.testing.assert_allclose(a, b, atol=1e-6, rtol=0, err_msg=key)
             else:
                 assert np.array_equal(a, b), key
@@ -184,3 +186,18 @@ def test_fresh_remesh_matches_the_pinned_design_mesh():
     hand = load_hand_model(dtype=torch.float64)
     assert np.array_equal(f_proj, hand.faces)
     np.testing.assert_allclose(v_proj, hand.v_template.numpy(), atol=1e-6, rtol=0)
+
+
+NULL_POSE_DIRECTIONS = 4
+"""The sampled grasp poses never move two of the thumb's axes at each of its two outer
+joints (``sample_grasp_poses``): 4 directions of zero variance, the last 4 PCA rows."""
+
+
+def _assert_same_pca(a: np.ndarray, b: np.ndarray) -> None:
+    """PCA rows with variance agree one by one; the zero-variance rows have no preferred
+    basis (LAPACK picks one per CPU: on an AVX2 AMD EPYC rows 41-44 came out rotated
+    against the Intel build), so there only the subspace they span must agree."""
+    k = len(b) - NULL_POSE_DIRECTIONS
+    np.testing.assert_allclose(a[:k], b[:k], atol=1e-6, rtol=0, err_msg="hands_components")
+    np.testing.assert_allclose(a @ a.T, np.eye(len(a)), atol=1e-5)
+    np.testing.assert_allclose(a[k:].T @ a[k:], b[k:].T @ b[k:], atol=1e-5)

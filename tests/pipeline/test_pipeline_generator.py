@@ -157,9 +157,18 @@ def test_hold_test_redraws_grasps_that_drop_the_object(analytic_net: torch.nn.Mo
     off = gen_off.generate(object_cloud, num_grasps=2, seed=5, refine=True,
                            object_mesh=sphere_mesh(), hold_test=False)
     assert [g.attempts for g in off.grasps] == [1, 1] and "hold" not in off.timings
-    # where a second draw was kept, the returned hand is not the first draw's
-    assert any(not np.allclose(a.hand.vertices, b.hand.vertices)
-               for a, b in zip(off.grasps, down.grasps, strict=True))
+    # the kept attempt is the one that moved the object least: never worse than the first
+    # draw scored alone, and another hand exactly where a second draw did better (which
+    # draw that is depends on the machine's floating point: all of them drop the sphere)
+    first_cfg = GeneratorConfig(bf16=False, resolution=96, hold_test=True, hold_attempts=1,
+                                hold_gravity=(0.0, 0.0, -9.8))
+    first = Generator(analytic_net, {"config": {"data": {"object_points": 128}}},
+                      config=first_cfg).generate(object_cloud, num_grasps=2, seed=5,
+                                                 refine=True, object_mesh=sphere_mesh())
+    for a, b, c in zip(first.grasps, down.grasps, off.grasps, strict=True):
+        assert np.allclose(a.hand.vertices, c.hand.vertices)  # first draw = no test
+        assert b.hold_cm is not None and a.hold_cm is not None and b.hold_cm <= a.hold_cm
+        assert np.allclose(a.hand.vertices, b.hand.vertices) == (b.hold_cm == a.hold_cm)
     # a hand deeper than hold_max_depth_m in the cloud fails whatever the simulation says:
     # with a bound no hand can meet (-1 m), the grasps that held at once are drawn again
     sunk_cfg = GeneratorConfig(bf16=False, resolution=96, hold_test=True, hold_attempts=2,

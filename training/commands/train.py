@@ -43,7 +43,9 @@ def train(
     resume: Annotated[bool, typer.Option(help="Continue from OUT/last.*.safetensors.")] = False,
     steps: Annotated[int | None, typer.Option(help="Total optimiser steps (overrides preset).")]
     = None,
-    bf16: Annotated[bool, typer.Option(help="bfloat16 autocast (2.5-4x faster on CPU).")] = False,
+    bf16: Annotated[bool, typer.Option(
+        help="bfloat16 autocast: 2.5-4x faster on CPUs with AMX or AVX-512 BF16 and on GPUs; "
+             "slower than float32 elsewhere (warns).")] = False,
     seed: Annotated[int, typer.Option(help="Seed of weights, data order and noise.")] = 0,
     device: Annotated[str | None, typer.Option(help="cpu or cuda (default: cuda if any).")]
     = None,

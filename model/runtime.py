@@ -1,0 +1,91 @@
+"""Which number format the decoders run in on this machine.
+
+bfloat16 is only fast where the hardware multiplies it natively: on x86 CPUs with AMX
+(``amx_bf16``) or AVX-512 BF16 (``avx512_bf16``), and on CUDA GPUs that support it. Elsewhere
+it is emulated, and *slower* than float32: on a 2-core AMD EPYC with AVX2 only, the bundled
+``gf-grasp-v1`` decoder ran 12.0k queries/s in float32 against 2.1k under bfloat16 autocast
+(``scripts/bench_decoder.py``, one thread, which prints the ratio on any machine), and one
+grasp took 14-17 s against 66-75 s (one thread, next to a dataset build). Hence the inference configs'
+``bf16=None``: bfloat16 where :func:`native_bf16` says the hardware has it, float32 otherwise.
+
+``GF_BF16`` in the environment overrides the detection: ``1`` forces bfloat16, ``0`` float32,
+``auto`` (or unset) detects.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+import platform
+from pathlib import Path
+from typing import Any, TypeVar
+
+import torch
+
+__all__ = ["cpu_flags", "native_bf16", "resolve_bf16", "with_precision"]
+
+_Config = TypeVar("_Config")
+
+BF16_CPU_FLAGS = frozenset({"amx_bf16", "avx512_bf16"})
+"""``/proc/cpuinfo`` flags of x86 CPUs that compute bfloat16 matrix products natively."""
+
+
+@functools.cache
+def cpu_flags(cpuinfo: str | os.PathLike[str] = "/proc/cpuinfo") -> frozenset[str]:
+    """The CPU feature flags (Linux ``/proc/cpuinfo``); empty where it cannot be read."""
+    try:
+        text = Path(cpuinfo).read_text(errors="replace")
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features"):
+            return frozenset(value.split())
+    return frozenset()
+
+
+def native_bf16(device: str | torch.device = "cpu") -> bool:
+    """Whether ``device`` computes bfloat16 matrix products natively (and so faster than
+    float32). CUDA: ``torch.cuda.is_bf16_supported()``. CPU: an x86 CPU with one of
+    :data:`BF16_CPU_FLAGS`; any other CPU (AVX2-only x86, ARM, unknown): False."""
+    kind = torch.device(device).type
+    if kind == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    if kind != "cpu":
+        return False
+    if platform.machine().lower() not in ("x86_64", "amd64", "x86", "i686"):
+        return False
+    return bool(cpu_flags() & BF16_CPU_FLAGS)
+
+
+def resolve_bf16(requested: bool | None, device: str | torch.device = "cpu") -> bool:
+    """The precision to run: ``requested`` when it is a bool, else ``GF_BF16`` (``1`` / ``0``)
+    when set, else :func:`native_bf16`.
+
+    Raises
+    ------
+    ValueError
+        ``GF_BF16`` is set to anything but ``0``, ``1`` or ``auto``.
+    """
+    if requested is not None:
+        return bool(requested)
+    env = os.environ.get("GF_BF16", "auto").strip().lower()
+    if env in ("1", "true", "yes"):
+        return True
+    if env in ("0", "false", "no"):
+        return False
+    if env not in ("", "auto"):
+        raise ValueError(f"GF_BF16 must be 0, 1 or auto, got {env!r}")
+    return native_bf16(device)
+
+
+def with_precision(config: _Config, net: torch.nn.Module) -> _Config:
+    """``config`` (a dataclass with a ``bf16: bool | None`` field, e.g. ``GeneratorConfig``)
+    with ``bf16=None`` resolved for the device of ``net``'s weights (:func:`resolve_bf16`):
+    a copy; the caller's object is never changed. A bool is kept as given."""
+    if getattr(config, "bf16", None) is not None:
+        return config
+    param: Any = next(iter(net.parameters()), None)
+    device = param.device if param is not None else torch.device("cpu")
+    return dataclasses.replace(config, bf16=resolve_bf16(None, device))  # type: ignore[type-var]
