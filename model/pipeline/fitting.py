@@ -260,13 +260,16 @@ def _random_rotations(n: int, max_angle: float, gen: torch.Generator) -> torch.T
 
 def initial_parameters(hand: HandModel, targets: PartTargets, num_inits: int, perturb_rad: float,
                        seed: int | Sequence[int],
-                       frames: list[tuple[ArrayLike, ArrayLike]] | None = None
+                       frames: list[tuple[ArrayLike, ArrayLike]] | None = None,
+                       init_pose: ArrayLike | None = None
                        ) -> HandParameters:
     """Batched initialisations (G * num_inits, grasp-major) from the part centroids, or
     from known wrist frames (``frames``: per grasp rotation (3, 3) and wrist (3,) metres,
     e.g. a hand-frame field's latent); the other initialisations perturb the first.
     ``seed``: one seed for all perturbations, or one per grasp (grasp ``g``'s then do not
-    depend on the other grasps)."""
+    depend on the other grasps). ``init_pose``: (G, 45) axis-angle finger poses to start
+    from instead of the mean pose (e.g. the grasp-bank hand a latent came from); the wrist
+    frame is placed the same way (the root joint does not move with the pose)."""
     g = targets.points[0].shape[0]
     pose = hand.hands_mean.detach().reshape(1, 45).float()
     with torch.no_grad():
@@ -312,8 +315,14 @@ def initial_parameters(hand: HandModel, targets: PartTargets, num_inits: int, pe
     # The hand rotates about its root joint: x = R (x_rest - j0) + j0 + transl.
     transl = new_t + (new_rot @ root[:, None])[..., 0] - root
     b = len(rot)
+    hand_pose = pose.repeat(b, 1)
+    if init_pose is not None:
+        start = torch.as_tensor(np.asarray(init_pose, np.float32))
+        if start.shape != (g, 45) or not bool(torch.isfinite(start).all()):
+            raise ValueError(f"init_pose must be finite ({g}, 45), got {tuple(start.shape)}")
+        hand_pose = start.repeat_interleave(num_inits, 0)
     return HandParameters(global_orient=matrix_to_axis_angle(new_rot).float().contiguous(),
-                          hand_pose=pose.repeat(b, 1).contiguous(),
+                          hand_pose=hand_pose.contiguous(),
                           betas=torch.zeros(b, hand.shapedirs.shape[-1]),
                           transl=transl.float().contiguous())
 
@@ -345,7 +354,8 @@ def _cosine(steps: int) -> Callable[[int], float]:
 def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
              config: FitConfig | None = None, seed: int | Sequence[int] = 0,
              frames: list[tuple[ArrayLike, ArrayLike]] | None = None,
-             keypoints: ArrayLike | None = None) -> FitOutput:
+             keypoints: ArrayLike | None = None, init_pose: ArrayLike | None = None
+             ) -> FitOutput:
     """Fit the hand model to part-labelled surface points, several grasps at once; the
     kept initialisation of each grasp is the one of lowest final Chamfer (plus keypoint term).
 
@@ -368,6 +378,8 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
         ``config.keypoint_weight`` × their mean squared distance (cm²) to the hand's joints,
         and, without ``frames``, the fit starts from the wrist frame that best fits them
         (:func:`keypoint_frames`).
+    init_pose : (G, 45) float, axis-angle radians, optional
+        Finger poses to start from instead of the mean pose (:func:`initial_parameters`).
 
     Returns
     -------
@@ -400,7 +412,8 @@ def fit_hand(hand: HandModel, points: list[ArrayLike], parts: list[ArrayLike],
         if frames is None:
             frames = keypoint_frames(hand, key_t)  # type: ignore[assignment]
         key_t = key_t.repeat_interleave(inits, 0)
-    params = initial_parameters(hand, targets, inits, math.radians(cfg.perturb_deg), seed, frames)
+    params = initial_parameters(hand, targets, inits, math.radians(cfg.perturb_deg), seed, frames,
+                                init_pose)
     axes = torch.as_tensor(hand.joint_axes, dtype=torch.float32) if hand.joint_axes is not None else None
     limits = (torch.as_tensor(hand.joint_limits, dtype=torch.float32)
               if hand.joint_limits is not None else None)

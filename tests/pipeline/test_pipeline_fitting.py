@@ -74,6 +74,36 @@ def test_fit_from_known_wrist_frames_with_the_generators_frame_settings() -> Non
     assert float(error_cm.max()) <= 0.3, error_cm
 
 
+def test_fit_starts_from_a_given_finger_pose() -> None:
+    """``init_pose`` is where the fit starts: with no steps the fit keeps that pose; with
+    few steps, starting from the true pose beats the mean pose; bad shapes are refused."""
+    from model.geometry.transforms import axis_angle_to_matrix
+
+    hand = load_hand_model()
+    truth, orient, points, parts = _known_hands(hand, seed=3, g=2)
+    frames = [(axis_angle_to_matrix(orient[k]).numpy(), truth.joints16[k, 0].numpy())
+              for k in range(2)]
+    none = FitConfig(num_inits=1, rigid_steps=0, full_steps=0)
+    pose = _known_pose(hand, seed=3, g=2)
+    start = fit_hand(hand, points, parts, none, seed=0, frames=frames, init_pose=pose.numpy())
+    assert torch.allclose(start.params.hand_pose, pose, atol=1e-6)
+    short = FitConfig(num_inits=1, rigid_steps=5, full_steps=15)
+    from_truth = fit_hand(hand, points, parts, short, seed=0, frames=frames,
+                          init_pose=pose.numpy())
+    from_mean = fit_hand(hand, points, parts, short, seed=0, frames=frames)
+    err = [float((f.joints - truth.joints).norm(dim=-1).mean()) for f in (from_truth, from_mean)]
+    assert err[0] < err[1], err
+    with pytest.raises(ValueError, match="init_pose"):
+        fit_hand(hand, points, parts, none, frames=frames, init_pose=np.zeros((2, 44)))
+
+
+def _known_pose(hand, seed: int, g: int) -> torch.Tensor:  # type: ignore[no-untyped-def]
+    """The finger poses :func:`_known_hands` draws for ``seed`` (same generator order)."""
+    gen = torch.Generator().manual_seed(seed)
+    coeffs = torch.randn(g, 45, generator=gen) * 0.5 / (1 + torch.arange(45) / 4)
+    return (hand.hands_mean[None] + coeffs @ hand.hands_components).float()
+
+
 def test_keypoint_frames_recover_a_rest_hands_pose() -> None:
     """The rest hand's joints, rotated and moved, give back that rotation and wrist."""
     from model.geometry.transforms import axis_angle_to_matrix
