@@ -164,7 +164,8 @@ class Trainer:
 
             warnings.warn(f"bf16 autocast on {self.dist.device} without native bfloat16 "
                           "(x86: AMX or AVX-512 BF16; model.runtime.native_bf16): it is "
-                          "emulated and slower than float32 here (6.5x on an AVX2 CPU)",
+                          "emulated and slower than float32 here (the bundled decoder: "
+                          "5.7x on an AVX2 CPU, docs/PIPELINE.md)",
                           RuntimeWarning, stacklevel=2)
         tcfg = self.config["train"]
         dcfg = self.config["data"]
