@@ -53,11 +53,7 @@ def main() -> None:
             t0 = time.time()
             obj_seed = 1000 * i
             cloud = sample_surface(obj.vertices, obj.faces, CLOUD_POINTS, obj_seed)[0]
-            centre, centred, enc = gen.prepare_object(cloud, obj_seed)
-            with torch.no_grad():
-                code = gen.net.encode_object(enc)
-                latent = gen.net.sample_latent(code, 1, obj_seed)[0].clone()
-                latent[: int(gen.net.hand_latent_dim)] = 0.0
+            centre, centred, code, latent = gen.encode_object(cloud, obj_seed)
             obj_sdf = gen.object_sdf(centred, latent)
             with torch.no_grad():
                 bank = gen._bank_candidates(code, centred, obj_sdf, whole_hands=True,

@@ -41,11 +41,7 @@ def simulate(args: argparse.Namespace) -> list[dict]:
     for i, obj in enumerate(dataset_objects(args.data, args.split, args.objects)):
         seed = 1000 * i
         cloud = sample_surface(obj.vertices, obj.faces, CLOUD_POINTS, seed)[0]
-        centre, centred, enc = gen.prepare_object(cloud, seed)
-        with torch.no_grad():
-            code = gen.net.encode_object(enc)
-            latent = gen.net.sample_latent(code, 1, seed)[0].clone()
-            latent[: int(gen.net.hand_latent_dim)] = 0.0
+        centre, centred, code, latent = gen.encode_object(cloud, seed)
         sdf = gen.object_sdf(centred, latent)
         bank = gen._bank_candidates(code, centred, sdf)
         lat = torch.cat([gen._bank_pick(bank, seed + k, a) for a in range(3) for k in range(5)])

@@ -352,6 +352,20 @@ class Generator:
         enc = torch.as_tensor(centred[idx] * GF_SCALE, dtype=torch.float32)[None]
         return centre, centred, enc
 
+    def encode_object(self, object_points: ArrayLike, seed: int
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], torch.Tensor,
+                                 torch.Tensor]:
+        """A request's object state: centre (3,) m, centred cloud (N, 3) m, object code
+        (1, object_dim) and the object's own latent (latent_dim,): the first prior draw of
+        ``seed`` with the hand code zeroed, so the object SDF does not depend on which
+        grasps were drawn (``object_sdf(centred, latent)``)."""
+        centre, centred, enc = self.prepare_object(object_points, seed)
+        with torch.no_grad():
+            code = self.net.encode_object(enc)
+            object_latent = self.net.sample_latent(code, 1, seed)[0].clone()
+            object_latent[: int(self.net.hand_latent_dim)] = 0.0
+        return centre, centred, code, object_latent
+
     def _palm_local_gf(self) -> torch.Tensor:
         """Palm centre of the mean-pose hand in its wrist frame, GF units (cached)."""
         self._mean_hand_local_gf()
@@ -633,13 +647,7 @@ class Generator:
         hold_gravity = hold_gravity / norm * 9.8
         t0 = time.perf_counter()
         timings: dict[str, float] = {}
-        centre, centred, enc = self.prepare_object(object_points, seed)
-        with torch.no_grad():
-            code = self.net.encode_object(enc)
-            # The object's own latent: the first prior draw of ``seed`` with the hand code
-            # zeroed, so the object SDF does not depend on which grasps were drawn.
-            object_latent = self.net.sample_latent(code, 1, seed)[0].clone()
-            object_latent[: int(self.net.hand_latent_dim)] = 0.0
+        centre, centred, code, object_latent = self.encode_object(object_points, seed)
         obj_sdf = None
         sdf_cloud = centred
         if len(centred) > self.config.object_sdf_points:
