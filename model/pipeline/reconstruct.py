@@ -62,10 +62,16 @@ HAND_BOX_M = 0.25
 OBJECT_BOX_M = 1.0 / GF_SCALE
 """Half side (metres) of the object's meshing box: the whole GF cube [-1, 1]³."""
 MIN_HAND_VERTICES = 50
-RECON_FIT = {"num_inits": 2, "rigid_steps": 20, "full_steps": 80, "num_points": 600}
+RECON_FIT = {"num_inits": 2, "rigid_steps": 20, "full_steps": 80, "num_points": 600,
+             "keypoint_weight": 16.0}
 """The hand fit's defaults here: lighter than :class:`FitConfig`'s (4 initialisations of
 30 + 120 steps on 800 points), which took 3.5 s of a 7.5 s ``POST /reconstruct`` on one
-shared thread (measured with the session-4 network, docs/MODEL_CARD.md)."""
+shared thread (measured with the session-4 network, docs/MODEL_CARD.md). The keypoint
+weight is 16 (:class:`FitConfig`: 1): the joint head is the better guide, since the part
+head labels only ~59 % of the val queries right. With gf-recon-v1 v1.2 on 20 val images,
+unrefined GF-MANO, aligned, weight 1 / 4 / 16 / 64 / 256: hand Chamfer 1.61 / 1.54 / 1.51 /
+1.50 / 1.50 cm², joints 2.30 / 2.23 / 2.21 / 2.21 / 2.21 cm; 4 initialisations of 30 + 120
+steps at weight 16 gave 1.52 cm² and 2.22 cm (docs/MODEL_CARD.md, session 18)."""
 
 
 @dataclass

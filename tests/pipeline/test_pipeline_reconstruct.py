@@ -218,3 +218,34 @@ def test_object_is_read_as_outside_beyond_object_radius(tiny_checkpoint: Path) -
     ).reconstruct(sphere_scene_image(), fit_hand=False)
     assert ReconstructorConfig().object_radius_m == 0.25
     assert np.linalg.norm(whole.object_vertices, axis=1).max() > 0.12
+
+
+def test_default_fit_weighs_the_joint_head_over_the_surface(tmp_path: Path) -> None:
+    """The default fit (``RECON_FIT``: keypoint weight 16) follows the joint head more
+    closely than a weight of 1 when the field's hand surface (a sphere here) disagrees
+    with it; on 20 val images of gf-recon-v1 the heavier weight fitted better joints
+    (2.21 against 2.30 cm, docs/MODEL_CARD.md, session 18)."""
+    from dataclasses import replace
+
+    import torch
+
+    from model.hand import load_hand_model
+    from model.pipeline.reconstruct import RECON_FIT
+
+    hand = load_hand_model()
+    with torch.no_grad():
+        out = hand(torch.tensor([[0.3, -0.4, 1.2]]), hand.hands_mean[None])
+    joints = (out.joints[0] - out.joints16[0, 0]).numpy().astype(np.float64)
+    path = write_tiny_recon_checkpoint(tmp_path / "head.safetensors", joints_m=joints)
+    default = ReconstructorConfig().fit
+    assert default.keypoint_weight == RECON_FIT["keypoint_weight"] > 1.0
+    errors = {}
+    for weight in (default.keypoint_weight, 1.0):
+        fit = replace(default, keypoint_weight=weight)
+        rec = Reconstructor.from_checkpoint(
+            path, config=ReconstructorConfig(resolution=32, fit=fit, refine=False, metrics=False))
+        res = rec.reconstruct(sphere_scene_image(), fit_hand=True, seed=0)
+        assert res.hand is not None
+        errors[weight] = float(np.linalg.norm(res.hand.joints - joints, axis=1).mean())
+    assert errors[default.keypoint_weight] < errors[1.0], errors
+    assert errors[default.keypoint_weight] < 0.01, errors
