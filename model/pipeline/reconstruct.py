@@ -73,6 +73,16 @@ unrefined GF-MANO, aligned, weight 1 / 4 / 16 / 64 / 256: hand Chamfer 1.61 / 1.
 1.50 / 1.50 cm², joints 2.30 / 2.23 / 2.21 / 2.21 / 2.21 cm; 4 initialisations of 30 + 120
 steps at weight 16 gave 1.52 cm² and 2.22 cm (docs/MODEL_CARD.md, session 18)."""
 
+RECON_REFINE = {"contact_reach_m": 0.01}
+"""The refinement's settings here, over :class:`RefineConfig`'s: finger pads are pulled onto
+the field's object only from within 1 cm (the Generator: 2 cm). The object mesh is a blob, and
+pulling from farther moved a well-fitted hand off. gf-recon-v1 v1.2, the same fitted hands
+refined both ways, 2 cm against 1 cm (docs/MODEL_CARD.md, session 18):
+- 20 val images, aligned: hand Chamfer 1.63 against 1.58 cm², joints 2.40 against 2.26 cm,
+  0.45 against 0.09 cm³, contact 90 % both.
+- 40 test images, aligned: 1.15 against 1.03 cm², joints 2.14 against 2.00 cm; unaligned
+  3.56 against 3.09 cm², 3.15 against 2.90 cm; 0.27 against 0.10 cm³, contact 92.5 % both."""
+
 
 @dataclass
 class ReconstructorConfig:
@@ -109,9 +119,10 @@ class ReconstructorConfig:
         wrist frame they give (``fit.keypoint_weight`` weighs them)
     refine : refine the fitted hand against the field's object mesh (stage 5 of the module
         doc); off gives the paper's GF-MANO
-    refine_config : settings of that refinement (the Generator's defaults: 2 cm reach, 3 cm
-        snap; a 3 cm reach and a 10 cm snap gave more contact, 97.5 against 92.5 %, but a
-        worse hand, on 40 test images with gf-recon-v1 v1.1, docs/MODEL_CARD.md)
+    refine_config : settings of that refinement (:data:`RECON_REFINE`: the Generator's
+        defaults with a 1 cm contact reach instead of 2 cm, and the 3 cm snap; a 3 cm reach
+        and a 10 cm snap gave more contact, 97.5 against 92.5 %, but a worse hand, on 40
+        test images with gf-recon-v1 v1.1, docs/MODEL_CARD.md)
     refine_points : object-surface samples the refinement reads (its signed distance grid
         and its snap to contact)
     metrics : compute contact / penetration metrics
@@ -129,7 +140,7 @@ class ReconstructorConfig:
     fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
     joint_head: bool = True
     refine: bool = True
-    refine_config: RefineConfig = field(default_factory=RefineConfig)
+    refine_config: RefineConfig = field(default_factory=lambda: RefineConfig(**RECON_REFINE))
     refine_points: int = 3000
     metrics: bool = True
 
