@@ -29,15 +29,17 @@ SHOWN = ("hand CD mean cm2", "hand CD median cm2", "joint error cm", "intersecti
          "intersection depth cm", "contact ratio %")
 
 
-def parse_variant(spec: str) -> tuple[str, dict]:
-    """``LABEL=JSON`` -> (label, FitConfig overrides); unknown fields are refused."""
+def parse_variant(spec: str, config: type = FitConfig) -> tuple[str, dict]:
+    """``LABEL=JSON`` -> (label, overrides of the dataclass ``config``); unknown fields are
+    refused."""
     label, sep, body = spec.partition("=")
     if not sep or not label:
         raise argparse.ArgumentTypeError(f"expected LABEL=JSON, got {spec!r}")
     overrides = json.loads(body) if body.strip() else {}
-    known = {f.name for f in fields(FitConfig)}
+    known = {f.name for f in fields(config)}
     if not isinstance(overrides, dict) or set(overrides) - known:
-        raise argparse.ArgumentTypeError(f"{label}: FitConfig fields are {sorted(known)}")
+        raise argparse.ArgumentTypeError(
+            f"{label}: {config.__name__} fields are {sorted(known)}")
     return label, overrides
 
 

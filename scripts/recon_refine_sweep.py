@@ -17,10 +17,11 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 
 import torch
+from recon_fit_sweep import parse_variant  # scripts/, beside this file
 
 from model.pipeline.reconstruct import Reconstructor
 from model.pipeline.refine import RefineConfig
@@ -32,18 +33,6 @@ SHOWN = ("hand CD mean cm2", "hand CD median cm2", "joint error cm", "intersecti
          "intersection depth cm", "contact ratio %")
 
 
-def parse_variant(spec: str) -> tuple[str, dict]:
-    """``LABEL=JSON`` -> (label, RefineConfig overrides); unknown fields are refused."""
-    label, sep, body = spec.partition("=")
-    if not sep or not label:
-        raise argparse.ArgumentTypeError(f"expected LABEL=JSON, got {spec!r}")
-    overrides = json.loads(body) if body.strip() else {}
-    known = {f.name for f in fields(RefineConfig)}
-    if not isinstance(overrides, dict) or set(overrides) - known:
-        raise argparse.ArgumentTypeError(f"{label}: RefineConfig fields are {sorted(known)}")
-    return label, overrides
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", type=Path,
@@ -51,7 +40,8 @@ def main() -> None:
     parser.add_argument("--data", type=Path, required=True)
     parser.add_argument("--split", default="val")
     parser.add_argument("--range", default="0:20", help="images LO:HI of the split")
-    parser.add_argument("--variant", type=parse_variant, action="append", required=True)
+    parser.add_argument("--variant", type=lambda v: parse_variant(v, RefineConfig),
+                        action="append", required=True)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
