@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +50,7 @@ from model.metrics.reconstruction import (
 )
 from model.pipeline.image_io import project_points, tight_box
 from model.pipeline.reconstruct import Reconstructor
+from model.pipeline.refine import RefineConfig
 from model.pipeline.results import ReconstructionResult
 from training.image_dataset import ImageGraspDataset, camera_root_transform
 
@@ -165,8 +166,14 @@ def _fitted_row(row: _Row, res: ReconstructionResult, gt: dict[str, Any], gt_han
 def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
                             split: str = "test", max_grasps: int | None = None,
                             chamfer_points: int = 30_000, seed: int = 0,
-                            progress: Callable[[str], Any] | None = None) -> dict[str, Any]:
+                            progress: Callable[[str], Any] | None = None,
+                            refine_variants: Mapping[str, RefineConfig] | None = None,
+                            ) -> dict[str, Any]:
     """Fill the Table-2 rows for ``models`` (label -> Reconstructor) on ``split``.
+
+    ``refine_variants`` (name -> RefineConfig) adds a row ``{label}-MANO+R {name}`` per
+    model and variant: the same fitted hand as ``{label}-MANO+R``, refined with that
+    config instead of the model's own (paired comparisons of the refinement).
 
     Returns
     -------
@@ -196,11 +203,12 @@ def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
             gf = rows.setdefault(label, _Row())
             mano = rows.setdefault(f"{label}-MANO", _Row())
             refined = rows.setdefault(f"{label}-MANO+R", _Row())
+            variants = {name: (config, rows.setdefault(f"{label}-MANO+R {name}", _Row()))
+                        for name, config in (refine_variants or {}).items()}
             gf.seconds.append(seconds)
             if len(res.hand_faces) == 0:
-                gf.failed += 1
-                mano.failed += 1
-                refined.failed += 1
+                for row in (gf, mano, refined, *(r for _, r in variants.values())):
+                    row.failed += 1
                 continue
             pred_hand = _samples(res.hand_vertices, res.hand_faces, chamfer_points, seed + i)
             align = align_scale_translation(pred_hand, gt_hand, correspondences=False)
@@ -217,14 +225,17 @@ def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
                 gf.depth.append(res.metrics.penetration_depth_cm)
                 gf.contact.append(res.metrics.in_contact)
             if res.hand is None:
-                mano.failed += 1
-                refined.failed += 1
+                for row in (mano, refined, *(r for _, r in variants.values())):
+                    row.failed += 1
                 continue
             _fitted_row(mano, res, gt, gt_hand, chamfer_points, seed + i, seconds)
             t = time.perf_counter()
-            res = rec.refine_result(res, seed=seed + i)
-            _fitted_row(refined, res, gt, gt_hand, chamfer_points, seed + i,
-                        seconds + time.perf_counter() - t)
+            _fitted_row(refined, rec.refine_result(res, seed=seed + i), gt, gt_hand,
+                        chamfer_points, seed + i, seconds + time.perf_counter() - t)
+            for config, row in variants.values():
+                t = time.perf_counter()
+                _fitted_row(row, rec.refine_result(res, seed=seed + i, config=config), gt,
+                            gt_hand, chamfer_points, seed + i, seconds + time.perf_counter() - t)
         if progress is not None:
             progress(f"{i + 1}/{len(ds)} grasps")
     return {

@@ -305,25 +305,28 @@ class Reconstructor:
                           fit_error_m=fit_error_m)
 
     def _refine(self, fitted: FittedHand, obj_v: NDArray[np.float64], obj_f: NDArray[np.int64],
-                seed: int) -> FittedHand:
-        """The fitted hand refined against the object mesh (metres, the result's frame)."""
+                seed: int, config: RefineConfig | None = None) -> FittedHand:
+        """The fitted hand refined against the object mesh (metres, the result's frame) with
+        ``config`` (None: ``self.config.refine_config``)."""
         from model.geometry.sampling import sample_surface
         from model.pipeline.energy import HandParameters
 
         params = HandParameters(**fitted.params.to_tensors())
         points, normals, _ = sample_surface(obj_v, obj_f, self.config.refine_points, seed)
         refined = refine_hands(self.hand, params, CloudSDF(points, normals),
-                               self.config.refine_config)[0]
+                               config or self.config.refine_config)[0]
         with torch.no_grad():
             o = self.hand(refined.global_orient, refined.hand_pose, refined.betas,
                           refined.transl)
         return self._fitted_hand(refined, o.vertices, o.joints, fitted.fit_error_m)
 
-    def refine_result(self, result: ReconstructionResult, seed: int = 0) -> ReconstructionResult:
+    def refine_result(self, result: ReconstructionResult, seed: int = 0,
+                      config: RefineConfig | None = None) -> ReconstructionResult:
         """``result`` with its fitted hand refined against its object mesh (stage 5) and the
         fitted hand's metrics recomputed; unchanged without a fitted hand or an object mesh.
         ``reconstruct(..., refine=False)`` then this gives both hands of one reconstruction
-        (the evaluation's GF-MANO and GF-MANO+R rows)."""
+        (the evaluation's GF-MANO and GF-MANO+R rows). ``config`` replaces
+        ``self.config.refine_config`` for this call (the evaluation's refinement variants)."""
         from dataclasses import replace
 
         from model.pipeline.evaluation import grasp_metrics
@@ -332,7 +335,8 @@ class Reconstructor:
             return result
         t = time.perf_counter()
         timings = dict(result.timings)
-        hand = self._refine(result.hand, result.object_vertices, result.object_faces, seed)
+        hand = self._refine(result.hand, result.object_vertices, result.object_faces, seed,
+                            config)
         timings["refine"] = extra = time.perf_counter() - t
         fitted_metrics = None
         if self.config.metrics:

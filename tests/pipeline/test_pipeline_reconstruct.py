@@ -125,6 +125,18 @@ def test_refinement_takes_the_fitted_hand_out_of_the_object(tiny_checkpoint: Pat
     assert inline.hand is not None and after.hand is not None
     assert np.allclose(inline.hand.vertices, after.hand.vertices, atol=1e-6)
     assert after.fitted_metrics == inline.fitted_metrics and "refine" in after.timings
+    # A config for one call (the evaluation's refinement variants): the model's own config
+    # gives the same hand; no optimisation steps and no push-out leave the fitted hand deeper.
+    unrefined = rec.reconstruct(sphere_scene_image(), fit_hand=True, seed=0, refine=False)
+    same = rec.refine_result(unrefined, seed=0, config=rec.config.refine_config)
+    assert same.hand is not None and np.allclose(same.hand.vertices, after.hand.vertices,
+                                                 atol=1e-6)
+    idle = rec.refine_result(unrefined, seed=0, config=replace(
+        rec.config.refine_config, steps=0, push_out_iters=0, snap_gap_m=0.0))
+    assert idle.fitted_metrics is not None and after.fitted_metrics is not None
+    assert (idle.fitted_metrics.penetration_depth_cm
+            > after.fitted_metrics.penetration_depth_cm), (idle.fitted_metrics,
+                                                          after.fitted_metrics)
 
 
 def test_reconstruct_without_fit_and_same_seed_same_output(tiny_checkpoint: Path) -> None:
