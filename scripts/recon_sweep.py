@@ -1,8 +1,10 @@
 """Table-2 rows of one reconstruction checkpoint under several fit and refinement settings.
 
 Each ``--fit LABEL=JSON`` is one Reconstructor whose GF-MANO fit overrides fields of the
-default :class:`model.pipeline.fitting.FitConfig` (``RECON_FIT``; none given: one model,
-``GF``, with the defaults). Each ``--refine NAME=JSON`` adds, per model, a row
+default :class:`model.pipeline.fitting.FitConfig` (``RECON_FIT``), each ``--config
+LABEL=JSON`` one whose :class:`~model.pipeline.reconstruct.ReconstructorConfig` fields
+other than ``fit`` / ``refine_config`` are overridden (meshing, levels; none of either
+given: one model, ``GF``, with the defaults). Each ``--refine NAME=JSON`` adds, per model, a row
 ``LABEL-MANO+R NAME``: the same fitted hand as ``LABEL-MANO+R``, refined with overrides of
 the default :class:`model.pipeline.refine.RefineConfig` (``RECON_REFINE``). Every row sees
 the same images and seeds, so the rows are paired (``evaluate_reconstruction``). Prints
@@ -12,8 +14,11 @@ the aligned and unaligned rows; ``--out`` writes the report as JSON::
         --fit 'kw1={"keypoint_weight": 1}' --fit 'kw16={"keypoint_weight": 16}'
     python scripts/recon_sweep.py --data /work/data/default --split test --max-grasps 40 \\
         --refine 'reach2={"contact_reach_m": 0.02}' --refine 'reach1={"contact_reach_m": 0.01}'
+    python scripts/recon_sweep.py --data /work/data/default --split val --max-grasps 20 \
+        --config 'base={}' --config 'fs33={"first_stage_resolution": 33}'
 
-(session 18's keypoint-weight and reach comparisons, docs/MODEL_CARD.md, gf-recon-v1).
+(session 18's keypoint-weight and reach comparisons and session 19's first meshing stage,
+docs/MODEL_CARD.md, gf-recon-v1).
 """
 
 from __future__ import annotations
@@ -35,10 +40,10 @@ SHOWN = ("hand CD mean cm2", "hand CD median cm2", "joint error cm", "intersecti
          "intersection depth cm", "contact ratio %")
 
 
-def overrides(config: type):
+def overrides(config: type, exclude: tuple[str, ...] = ()):
     """An argparse type: ``LABEL=JSON`` -> (label, overrides of the dataclass ``config``);
-    unknown fields are refused."""
-    known = {f.name for f in fields(config)}
+    unknown fields and those in ``exclude`` are refused."""
+    known = {f.name for f in fields(config)} - set(exclude)
 
     def parse(spec: str) -> tuple[str, dict]:
         label, sep, body = spec.partition("=")
@@ -61,6 +66,8 @@ def main() -> None:
     parser.add_argument("--split", default="val")
     parser.add_argument("--max-grasps", type=int, default=20)
     parser.add_argument("--fit", type=overrides(FitConfig), action="append", default=[])
+    parser.add_argument("--config", type=overrides(ReconstructorConfig, ("fit", "refine_config")),
+                        action="append", default=[])
     parser.add_argument("--refine", type=overrides(RefineConfig), action="append", default=[])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None)
@@ -68,9 +75,16 @@ def main() -> None:
     torch.set_num_threads(max(1, args.threads))
     default = ReconstructorConfig()
     models = {}
-    for label, values in args.fit or [("GF", {})]:
+    for label, values in args.fit:
         models[label] = Reconstructor.from_checkpoint(
             args.checkpoint, config=replace(default, fit=replace(default.fit, **values)))
+    for label, values in args.config:
+        if label in models:
+            parser.error(f"label {label!r} given twice")
+        models[label] = Reconstructor.from_checkpoint(args.checkpoint,
+                                                      config=replace(default, **values))
+    if not models:
+        models["GF"] = Reconstructor.from_checkpoint(args.checkpoint, config=default)
     variants = {name: replace(default.refine_config, **values) for name, values in args.refine}
     start = time.time()
     report = evaluate_reconstruction(models, args.data, args.split, max_grasps=args.max_grasps,

@@ -73,6 +73,15 @@ unrefined GF-MANO, aligned, weight 1 / 4 / 16 / 64 / 256: hand Chamfer 1.61 / 1.
 1.50 / 1.50 cm², joints 2.30 / 2.23 / 2.21 / 2.21 / 2.21 cm; 4 initialisations of 30 + 120
 steps at weight 16 gave 1.52 cm² and 2.22 cm (docs/MODEL_CARD.md, session 18)."""
 
+RECON_HAND_LEVEL_M = 0.003
+"""The hand surface is meshed 3 mm outside the hand SDF's zero level set. A single image
+leaves the fingers uncertain, and an SDF regressed under that uncertainty is too large near
+thin parts: the zero level set of gf-recon-v1 is a thinned hand (the paper protocol's
+alignment scaled it by 1.24 on average to fit the true hand). gf-recon-v1 v1.2 on 20 val
+images, hand Chamfer of the field's mesh (GF row) at 0 / 3 / 5 / 7 mm: unaligned 14.0 /
+6.7 / 7.8 / 11.7 cm², aligned 4.31 / 2.85 / 2.62 / 2.66 cm²; GF-MANO, fitted to that mesh
+and the joint head, 1.51 / 1.52 / 1.51 / 1.50 cm² (docs/MODEL_CARD.md, session 19)."""
+
 RECON_REFINE = {"contact_reach_m": 0.01}
 """The refinement's settings here, over :class:`RefineConfig`'s: finger pads are pulled onto
 the field's object only from within 1 cm (the Generator: 2 cm). The object mesh is a blob, and
@@ -93,6 +102,13 @@ class ReconstructorConfig:
     resolution : grid points per axis of each meshing stage (paper: 128; 64 by default for
         latency: the second stage re-grids the hand's own box, ~3 mm spacing)
     initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
+    first_stage_resolution : grid points per axis of the adaptive first stage of both meshes,
+        whose only use is the box the second stage re-grids (None: ``resolution``, as the
+        paper; see :func:`~model.geometry.meshing.extract_mesh`). 33 (the default) is the
+        coarsest start grid alone, evaluated densely: with gf-recon-v1 on 20 val images the
+        same Table-2 rows within 0.01 cm² (hand Chamfer 4.31 / 1.51 / 1.51 cm² for GF,
+        GF-MANO, GF-MANO+R against 4.31 / 1.51 / 1.58 with the paper's first stage, object
+        233 against 234 cm²) for ~30 % fewer queries (docs/MODEL_CARD.md, session 19)
     mode : "adaptive" or "dense" (the paper's two 128³ grids)
     bf16 : bfloat16 for the decoder's hidden layers; None (the default): where the hardware
         computes it natively, float32 elsewhere (:func:`model.runtime.resolve_bf16`)
@@ -104,6 +120,8 @@ class ReconstructorConfig:
         hand+object box grown by 3 cm, and beyond it the field is unsupervised (measured
         with gf-recon-v1: without the bound its object mesh was a sheet 14–37 cm from the
         root). None: the whole GF cube, unbounded
+    hand_level_m : the hand surface is meshed where the hand SDF equals this (metres; positive:
+        outside the zero level set). See :data:`RECON_HAND_LEVEL_M`
     object_level_m : the object surface is meshed where the object SDF equals this (metres;
         negative: inside). The stage-2/3 training draws a quarter of its queries inside the
         object, and the field then predicts "inside" where it is about a quarter sure: its
@@ -130,12 +148,14 @@ class ReconstructorConfig:
 
     resolution: int = 64
     initial_resolution: int = 32
+    first_stage_resolution: int | None = 33
     mode: str = "adaptive"
     bf16: bool | None = None
     chunk_size: int = 4096
     lipschitz: float = 1.0
     crop_scale: float = DEFAULT_CROP_SCALE
     object_radius_m: float | None = 0.25
+    hand_level_m: float = RECON_HAND_LEVEL_M
     object_level_m: float = -0.0005
     fit: FitConfig = field(default_factory=lambda: FitConfig(**RECON_FIT))
     joint_head: bool = True
@@ -266,13 +286,15 @@ class Reconstructor:
         with torch.no_grad():
             return self.net.predict_joints(latent)[0].double().numpy() / GF_SCALE
 
-    def _mesh(self, lf: LatentField, which: str, half_m: float):
+    def _mesh(self, lf: LatentField, which: str, half_m: float, level_m: float = 0.0):
         cfg = self.config
         half = min(half_m * GF_SCALE, 1.0)
         bounds = (np.full(3, -half), np.full(3, half))
         return extract_mesh(lf.sdf(which), bounds, mode=cfg.mode,  # type: ignore[arg-type]
+                            level=float(level_m) * GF_SCALE,
                             resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
-                            chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz)
+                            chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz,
+                            first_stage_resolution=cfg.first_stage_resolution)
 
     def _object_mesh(self, lf: LatentField):
         cfg = self.config
@@ -292,7 +314,8 @@ class Reconstructor:
         bounds = (np.full(3, -half), np.full(3, half))
         return extract_mesh(bounded, bounds, mode=cfg.mode,  # type: ignore[arg-type]
                             resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
-                            chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz)
+                            chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz,
+                            first_stage_resolution=cfg.first_stage_resolution)
 
     def _fitted_hand(self, params: Any, vertices: torch.Tensor, joints: torch.Tensor,
                      fit_error_m: float) -> FittedHand:
@@ -391,7 +414,7 @@ class Reconstructor:
         timings["encode"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        hand_mesh = self._mesh(lf, "hand_sdf", HAND_BOX_M)
+        hand_mesh = self._mesh(lf, "hand_sdf", HAND_BOX_M, cfg.hand_level_m)
         hand_v = (hand_mesh.vertices / GF_SCALE).astype(np.float64)
         parts = vertex_parts(lf, hand_mesh.vertices)
         timings["hand_mesh"] = time.perf_counter() - t

@@ -100,6 +100,42 @@ def test_object_level_shrinks_the_object_surface(tiny_checkpoint: Path) -> None:
     assert abs(radius - (OBJECT_RADIUS_M - 0.01)) < 0.004, radius
 
 
+def test_hand_level_grows_the_hand_surface(tiny_checkpoint: Path) -> None:
+    """``hand_level_m`` meshes the hand where its SDF equals that level: +5 mm on the 4 cm
+    sphere gives a 4.5 cm one."""
+    from dataclasses import replace
+
+    rec = Reconstructor.from_checkpoint(tiny_checkpoint,
+                                        config=replace(FAST, hand_level_m=0.005, metrics=False))
+    res = rec.reconstruct(sphere_scene_image(), fit_hand=False)
+    radius = np.linalg.norm(res.hand_vertices - HAND_CENTRE_M, axis=1).mean()
+    assert abs(radius - (HAND_RADIUS_M + 0.005)) < 0.003, radius
+
+
+def test_coarse_first_stage_finds_the_same_surfaces(tiny_checkpoint: Path) -> None:
+    """The default first meshing stage (a 33³ grid, only for the box the second stage
+    re-grids) gives the surfaces of the paper's full-resolution first stage."""
+    from dataclasses import replace
+
+    from scipy.spatial import cKDTree
+
+    image = sphere_scene_image()
+    coarse = Reconstructor.from_checkpoint(tiny_checkpoint, config=replace(FAST, metrics=False))
+    assert coarse.config.first_stage_resolution == 33
+    full = Reconstructor.from_checkpoint(
+        tiny_checkpoint, config=replace(FAST, metrics=False, first_stage_resolution=None))
+    a, b = (r.reconstruct(image, fit_hand=False) for r in (coarse, full))
+    for va, vb, centre in ((a.hand_vertices, b.hand_vertices, HAND_CENTRE_M),
+                           (a.object_vertices, b.object_vertices, OBJECT_CENTRE_M)):
+        assert len(va) > 500 and len(vb) > 500
+        # Both second stages re-grid nearly the same box (~2.5 mm spacing at resolution 40):
+        # the same sphere to 0.5 mm in radius, every vertex within a cell of the other mesh.
+        ra, rb = (np.linalg.norm(v - centre, axis=1).mean() for v in (va, vb))
+        assert abs(ra - rb) < 0.0005, (ra, rb)
+        for d in (cKDTree(vb).query(va)[0], cKDTree(va).query(vb)[0]):
+            assert d.max() < 0.003, d.max()
+
+
 def test_refinement_takes_the_fitted_hand_out_of_the_object(tiny_checkpoint: Path) -> None:
     """The hand sphere overlaps the object sphere by 1.5 cm, so the hand fitted to it sinks
     into the object; refined against the object mesh it sinks far less."""
