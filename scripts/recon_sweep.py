@@ -14,11 +14,12 @@ the aligned and unaligned rows; ``--out`` writes the report as JSON::
         --fit 'kw1={"keypoint_weight": 1}' --fit 'kw16={"keypoint_weight": 16}'
     python scripts/recon_sweep.py --data /work/data/default --split test --max-grasps 40 \\
         --refine 'reach2={"contact_reach_m": 0.02}' --refine 'reach1={"contact_reach_m": 0.01}'
-    python scripts/recon_sweep.py --data /work/data/default --split val --max-grasps 20 \
-        --config 'base={}' --config 'fs33={"first_stage_resolution": 33}'
+    python scripts/recon_sweep.py --data /work/data/default --split val --max-grasps 20 \\
+        --config 'lv0={"hand_level_m": 0.0}' --config 'lv3={}' \\
+        --config 'paper={"first_stage_resolution": null}'
 
-(session 18's keypoint-weight and reach comparisons and session 19's first meshing stage,
-docs/MODEL_CARD.md, gf-recon-v1).
+(session 18's keypoint-weight and reach comparisons, session 19's hand level and first
+meshing stage; docs/MODEL_CARD.md, gf-recon-v1).
 """
 
 from __future__ import annotations
@@ -75,12 +76,13 @@ def main() -> None:
     torch.set_num_threads(max(1, args.threads))
     default = ReconstructorConfig()
     models = {}
+    labels = [label for label, _ in args.fit + args.config]
+    if len(set(labels)) != len(labels):
+        parser.error(f"each --fit / --config label must be new, got {labels}")
     for label, values in args.fit:
         models[label] = Reconstructor.from_checkpoint(
             args.checkpoint, config=replace(default, fit=replace(default.fit, **values)))
     for label, values in args.config:
-        if label in models:
-            parser.error(f"label {label!r} given twice")
         models[label] = Reconstructor.from_checkpoint(args.checkpoint,
                                                       config=replace(default, **values))
     if not models:

@@ -239,6 +239,7 @@ class Reconstructor:
                        "known_object": self.needs_object,
                        "training_steps": meta.get("training_steps"),
                        "mode": self.config.mode, "resolution": self.config.resolution,
+                       "hand_level_m": self.config.hand_level_m,
                        "bf16": self.config.bf16, "frame": "hand-root-relative camera frame, m"},
             "evaluation": meta.get("evaluation", {}),
         }

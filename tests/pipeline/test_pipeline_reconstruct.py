@@ -110,6 +110,7 @@ def test_hand_level_grows_the_hand_surface(tiny_checkpoint: Path) -> None:
     res = rec.reconstruct(sphere_scene_image(), fit_hand=False)
     radius = np.linalg.norm(res.hand_vertices - HAND_CENTRE_M, axis=1).mean()
     assert abs(radius - (HAND_RADIUS_M + 0.005)) < 0.003, radius
+    assert rec.info["config"]["hand_level_m"] == 0.005
 
 
 def test_coarse_first_stage_finds_the_same_surfaces(tiny_checkpoint: Path) -> None:
