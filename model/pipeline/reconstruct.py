@@ -287,15 +287,20 @@ class Reconstructor:
         with torch.no_grad():
             return self.net.predict_joints(latent)[0].double().numpy() / GF_SCALE
 
-    def _mesh(self, lf: LatentField, which: str, half_m: float, level_m: float = 0.0):
+    def _extract(self, field: Any, half_gf: float, level_gf: float = 0.0):
+        """Mesh ``field`` (GF points -> GF units) in the cube of half side ``half_gf`` at
+        ``level_gf`` with the config's meshing settings (both meshes share them)."""
         cfg = self.config
-        half = min(half_m * GF_SCALE, 1.0)
-        bounds = (np.full(3, -half), np.full(3, half))
-        return extract_mesh(lf.sdf(which), bounds, mode=cfg.mode,  # type: ignore[arg-type]
-                            level=float(level_m) * GF_SCALE,
-                            resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
+        bounds = (np.full(3, -half_gf), np.full(3, half_gf))
+        return extract_mesh(field, bounds, mode=cfg.mode,  # type: ignore[arg-type]
+                            level=level_gf, resolution=cfg.resolution,
+                            initial_resolution=cfg.initial_resolution,
                             chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz,
                             first_stage_resolution=cfg.first_stage_resolution)
+
+    def _hand_mesh(self, lf: LatentField):
+        return self._extract(lf.sdf("hand_sdf"), min(HAND_BOX_M * GF_SCALE, 1.0),
+                             float(self.config.hand_level_m) * GF_SCALE)
 
     def _object_mesh(self, lf: LatentField):
         cfg = self.config
@@ -311,12 +316,7 @@ class Reconstructor:
             return values.astype(np.float32)
 
         # a margin so the ball's surface is inside the box; unbounded: the whole GF cube
-        half = min(r_gf + 0.02, OBJECT_BOX_M * GF_SCALE)
-        bounds = (np.full(3, -half), np.full(3, half))
-        return extract_mesh(bounded, bounds, mode=cfg.mode,  # type: ignore[arg-type]
-                            resolution=cfg.resolution, initial_resolution=cfg.initial_resolution,
-                            chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz,
-                            first_stage_resolution=cfg.first_stage_resolution)
+        return self._extract(bounded, min(r_gf + 0.02, OBJECT_BOX_M * GF_SCALE))
 
     def _fitted_hand(self, params: Any, vertices: torch.Tensor, joints: torch.Tensor,
                      fit_error_m: float) -> FittedHand:
@@ -415,7 +415,7 @@ class Reconstructor:
         timings["encode"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        hand_mesh = self._mesh(lf, "hand_sdf", HAND_BOX_M, cfg.hand_level_m)
+        hand_mesh = self._hand_mesh(lf)
         hand_v = (hand_mesh.vertices / GF_SCALE).astype(np.float64)
         parts = vertex_parts(lf, hand_mesh.vertices)
         timings["hand_mesh"] = time.perf_counter() - t
