@@ -95,6 +95,15 @@ def shard_paths(root: str | Path, split: str) -> list[Path]:
     return [root / "shards" / (n if n.endswith(".npz") else f"{n}.npz") for n in names]
 
 
+def shard_number(path: str | Path) -> int:
+    """The number of a shard file (``shards/train-00042.npz`` -> 42)."""
+    stem = Path(path).name.removesuffix(".npz")
+    head, _, number = stem.rpartition("-")
+    if not head or not number.isdigit():
+        raise ValueError(f"not a shard name: {Path(path).name!r} (expected SPLIT-NNNNN.npz)")
+    return int(number)
+
+
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """Uniform random rotation matrix (3, 3) from ``rng`` (normalised Gaussian quaternion)."""
     q = rng.normal(size=4)
@@ -134,6 +143,11 @@ class GraspShardDataset(Dataset):
         Use only ``max_grasps`` grasps, evenly spaced over the split in shard order (a
         fixed validation or evaluation subset). Shards are category-major, so the first
         ``max_grasps`` would cover only the first categories.
+    shard_stride : int
+        Use only the shards whose number (``train-00042`` is 42) is a multiple of
+        ``shard_stride`` (default 1: all). Every category spans several consecutive
+        shards, so a stride keeps every category; the choice depends on the shard names
+        only, so a partly built dataset and the finished one select the same shards.
     cache_shards : int
         Loaded (compressed) shards kept in memory per process.
     with_frame : bool
@@ -164,6 +178,7 @@ class GraspShardDataset(Dataset):
         max_grasps: int | None = None,
         cache_shards: int = 2,
         with_frame: bool = False,
+        shard_stride: int = 1,
     ):
         self.root = Path(root)
         self.split = split
@@ -178,9 +193,14 @@ class GraspShardDataset(Dataset):
         self.cache_shards = max(int(cache_shards), 1)
         self.keys = CLOUD_KEYS + (FIELD_KEYS if self.queries_per_grasp > 0 else ())
         self.keys += PARAM_KEYS if self.with_params or self.with_frame else ()
-        self.paths = shard_paths(self.root, split)
+        if int(shard_stride) < 1:
+            raise ValueError(f"shard_stride must be >= 1, got {shard_stride}")
+        self.paths = [p for p in shard_paths(self.root, split)
+                      if shard_number(p) % int(shard_stride) == 0]
         if not self.paths:
-            raise FileNotFoundError(f"no {split} shards under {self.root / 'shards'}")
+            raise FileNotFoundError(f"no {split} shards under {self.root / 'shards'}"
+                                    + (f" with a number divisible by {shard_stride}"
+                                       if shard_stride != 1 else ""))
         index: list[tuple[int, int]] = []
         for s, path in enumerate(self.paths):
             with np.load(path, allow_pickle=False) as npz:

@@ -70,6 +70,9 @@ class ImageGraspDataset(GraspShardDataset):
     max_grasps : int, optional
         Only ``max_grasps`` grasps, evenly spaced over the split (as
         :class:`training.dataset.GraspShardDataset`).
+    shard_stride : int
+        Only the shards whose number is a multiple of ``shard_stride`` (as
+        :class:`training.dataset.GraspShardDataset`; default 1: all).
     crop_scale : (float, float)
         Range of the crop side / larger side of the tight box (augmented; mean otherwise).
     crop_shift : float
@@ -111,10 +114,11 @@ class ImageGraspDataset(GraspShardDataset):
                  crop_scale: tuple[float, float] = (1.15, 1.45), crop_shift: float = 0.08,
                  colour: float = 0.3, blur_prob: float = 0.3, blur_radius: float = 1.5,
                  cache_shards: int = 2, extra_keys: tuple[str, ...] = (),
-                 extra_views: bool = True, object_inside_fraction: float = 0.0):
+                 extra_views: bool = True, object_inside_fraction: float = 0.0,
+                 shard_stride: int = 1):
         super().__init__(root, split, queries_per_grasp=queries_per_grasp,
                          object_points=object_points, seed=seed, max_grasps=max_grasps,
-                         cache_shards=cache_shards)
+                         cache_shards=cache_shards, shard_stride=shard_stride)
         self.keys = ITEM_KEYS + IMAGE_KEYS + tuple(extra_keys)
         with np.load(self.paths[0], allow_pickle=False) as npz:
             if "rgb" not in npz.files:
@@ -257,7 +261,8 @@ def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
     ``data`` section: ``image_size``, ``queries_per_grasp``, ``object_points``,
     ``augment`` (default true), ``extra_views`` (default true: draw training images from
     the extra views too where ``graspfield data add-views`` wrote them),
-    ``object_inside_fraction`` (default 0; training set only) and optional
+    ``object_inside_fraction`` (default 0; training set only), ``train_shard_stride``
+    (default 1; train only the shards whose number it divides) and optional
     ``crop_scale``, ``crop_shift``, ``colour``, ``blur_prob``. The validation set is None
     when the dataset has no val split."""
     dcfg = config["data"]
@@ -270,6 +275,7 @@ def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
     train = ImageGraspDataset(root, "train", augment=bool(dcfg.get("augment", True)), seed=seed,
                               extra_views=bool(dcfg.get("extra_views", True)),
                               object_inside_fraction=float(dcfg.get("object_inside_fraction", 0.0)),
+                              shard_stride=int(dcfg.get("train_shard_stride", 1)),
                               **common, **aug)
     try:
         val: ImageGraspDataset | None = ImageGraspDataset(

@@ -186,7 +186,9 @@ class Trainer:
             "with_frame": bool(self.config["model"].get("decoder", {}).get("hand_frame", False)),
         }
         self.train_set = GraspShardDataset(self.data, "train", rotate=bool(dcfg.get("rotate")),
-                                           seed=self.seed, **common)
+                                           seed=self.seed,
+                                           shard_stride=int(dcfg.get("train_shard_stride", 1)),
+                                           **common)
         try:
             self.val_set: GraspShardDataset | None = GraspShardDataset(
                 self.data, "val", rotate=False, seed=self.seed + 1,

@@ -28,6 +28,7 @@ data:
   queries_per_grasp: 20000
   rotate: true            # random rotation about the object centre (object frame origin)
   val_grasps: 256         # at most this many val grasps per validation
+  train_shard_stride: 1   # train only on the shards whose number it divides (1: all)
 train:
   epochs: 1300
   steps: null             # overrides epochs when set

@@ -101,3 +101,32 @@ def test_max_grasps_is_an_evenly_spaced_subset(tmp_path: Path) -> None:
     assert sub.index == [full.index[i] for i in (0, 3, 6, 9)]
     assert {s for s, _ in sub.index} == {s for s, _ in full.index}
     assert GraspShardDataset(root, "train", queries_per_grasp=0, max_grasps=50).index == full.index
+
+
+def test_shard_stride_keeps_the_shards_whose_number_it_divides(tmp_path: Path) -> None:
+    """``shard_stride`` selects shards by the number in their name, so a dataset whose
+    manifest lists only some shards (a build in progress) selects the same ones."""
+    import json
+
+    from fake_data import write_fake_dataset
+
+    from training.dataset import shard_number
+
+    root = write_fake_dataset(tmp_path / "d", num_train=12, queries=64, points=64,
+                              grasps_per_shard=3)
+    names = [p.name for p in shard_paths(root, "train")]
+    assert [shard_number(p) for p in shard_paths(root, "train")] == [0, 1, 2, 3]
+    ds = GraspShardDataset(root, "train", queries_per_grasp=0, shard_stride=2)
+    assert [p.name for p in ds.paths] == [names[0], names[2]] and len(ds) == 6
+    assert GraspShardDataset(root, "train", queries_per_grasp=0).paths == shard_paths(root, "train")
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["splits"]["train"] = [n.removesuffix(".npz") for n in names[1:]]
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    part = GraspShardDataset(root, "train", queries_per_grasp=0, shard_stride=2)
+    assert [p.name for p in part.paths] == [names[2]]
+    with pytest.raises(ValueError, match="shard_stride"):
+        GraspShardDataset(root, "train", queries_per_grasp=0, shard_stride=0)
+    with pytest.raises(FileNotFoundError, match="divisible by 5"):
+        GraspShardDataset(root, "train", queries_per_grasp=0, shard_stride=5)
+    with pytest.raises(ValueError, match="not a shard name"):
+        shard_number("shards/train.npz")

@@ -123,3 +123,19 @@ def test_two_branch_and_known_object_variants_train(render_dataset: Path, tmp_pa
         record = Trainer(cfg, render_dataset, tmp_path / name, progress=False,
                          device="cpu").fit()
         assert record["step"] == 2 and np.isfinite(record["val_loss"])
+
+
+def test_image_splits_train_on_the_configured_shard_stride(tmp_path: Path) -> None:
+    from training.image_dataset import image_splits
+
+    root = add_fake_renders(write_fake_dataset(tmp_path / "d", num_train=4, num_val=2,
+                                               queries=256, points=64, grasps_per_shard=1),
+                            views=1, size=32)
+    cfg = tiny_image_config()
+    full, val = image_splits(cfg, root, seed=0)
+    cfg["data"]["train_shard_stride"] = 2
+    strided, val2 = image_splits(cfg, root, seed=0)
+    assert [p.name for p in full.paths] == [f"train-{i:05d}.npz" for i in range(4)]
+    assert [p.name for p in strided.paths] == ["train-00000.npz", "train-00002.npz"]
+    assert len(strided) == 2 and strided[1]["image"].shape == (3, 32, 32)
+    assert val is not None and val2 is not None and val2.paths == val.paths  # val untouched
