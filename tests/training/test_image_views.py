@@ -77,6 +77,17 @@ def test_add_views_refuses_bad_arguments(tmp_path: Path) -> None:
         add_views(tmp_path, views=2)
     with pytest.raises(ValueError):
         add_views(tmp_path, views=0)
+    with pytest.raises(ValueError, match="shard_stride"):
+        add_views(tmp_path, views=2, shard_stride=0)
+
+
+def test_add_views_shard_stride_renders_only_the_strided_shards(rendered: Path,
+                                                                tmp_path: Path) -> None:
+    other = tmp_path / "copy"
+    shutil.copytree(rendered, other, ignore=shutil.ignore_patterns("views"))
+    written = add_views(other, views=1, shard_stride=2)
+    assert [w["shard"] for w in written] == ["train-00000"]
+    assert views_done(other, "train-00000", 1) and not views_done(other, "train-00001")
 
 
 def test_dataset_draws_extra_views_in_their_own_camera_frame(rendered: Path) -> None:

@@ -111,6 +111,8 @@ def add_views_command(
     split: Annotated[list[str] | None, typer.Option(
         help="Split(s) to render (repeatable; default: train).")] = None,
     workers: Annotated[int, typer.Option(min=1, max=64, help="Processes (1 torch thread each).")] = 1,
+    shard_stride: Annotated[int, typer.Option(
+        min=1, help="Only shards whose number it divides (as data.train_shard_stride).")] = 1,
 ) -> None:
     """Render extra random views of every grasp into ``DATA/views/`` (resumes; deterministic)."""
     from training.data.views import add_views
@@ -126,7 +128,7 @@ def add_views_command(
 
     try:
         written = add_views(data, views=views, splits=tuple(split or ("train",)),
-                            workers=workers, progress=progress)
+                            workers=workers, progress=progress, shard_stride=shard_stride)
     except (FileNotFoundError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None

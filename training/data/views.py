@@ -244,8 +244,8 @@ def _worker_main(args: tuple[str, str, int]) -> dict[str, Any]:
 
 
 def add_views(root: str | Path, views: int = 8, splits: Iterable[str] = ("train",),
-              workers: int = 1, progress: Callable[[dict[str, Any]], Any] | None = None
-              ) -> list[dict[str, Any]]:
+              workers: int = 1, progress: Callable[[dict[str, Any]], Any] | None = None,
+              shard_stride: int = 1) -> list[dict[str, Any]]:
     """Render ``views`` extra views of every grasp of ``splits`` into side files (resumes).
 
     Every shard is rendered in a fresh (spawned) process, which returns pybullet's memory
@@ -263,6 +263,9 @@ def add_views(root: str | Path, views: int = 8, splits: Iterable[str] = ("train"
         Processes at a time (one torch thread each).
     progress : callable, optional
         Called with each written sidecar.
+    shard_stride : int
+        Only the shards whose number is a multiple of it (the shards a run with
+        ``data.train_shard_stride`` reads; default 1: all).
 
     Returns
     -------
@@ -271,15 +274,17 @@ def add_views(root: str | Path, views: int = 8, splits: Iterable[str] = ("train"
     """
     import multiprocessing as mp
 
-    from training.dataset import shard_paths
+    from training.dataset import shard_number, shard_paths
 
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
+    if shard_stride < 1:
+        raise ValueError(f"shard_stride must be >= 1, got {shard_stride}")
     root = Path(root)
     if not (root / "manifest.json").is_file():
         raise FileNotFoundError(f"{root} has no manifest.json (build the dataset first)")
     todo = [(str(root), str(p), int(views)) for split in splits for p in shard_paths(root, split)
-            if not views_done(root, p.stem, views)]
+            if shard_number(p) % shard_stride == 0 and not views_done(root, p.stem, views)]
     written: list[dict[str, Any]] = []
     if not todo:
         return written
