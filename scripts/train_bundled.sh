@@ -105,3 +105,15 @@ graspfield train --config gf-recon-cpu-views-inside --data "$DEFAULT" --out "$RU
   --threads 1 --steps 5000 --set train.init_from="$RUNS/gf-recon-v10b/last.safetensors" \
   --set train.lr=5e-4 --set data.image_size=128 "${ON0[@]}"
 cp "$RUNS/gf-recon-v11/last.safetensors" model/checkpoints/gf-recon-v1.safetensors
+# 4d. gf-recon-v1 v1.3 (bundled in session 20, replaces step 4c's file): stage 7, stage 6
+#     continued on every third training shard (data.train_shard_stride=3: 50 of the 150
+#     shards, five of each category's fifteen, 3,029 grasps on session 20's build), each with
+#     16 extra random views (17 images per grasp; add-views renders only those shards,
+#     ~25 s each), 128-px crops, lr 5e-4, 10,000 steps on one torch thread with one loader
+#     process (~70 min at 37 grasps/s on session 20's AVX-512 machine).
+graspfield data add-views "$DEFAULT" --views 16 --workers 1 --shard-stride 3
+graspfield train --config gf-recon-cpu-views-inside --data "$DEFAULT" --out "$RUNS/gf-recon-v12" --bf16 \
+  --threads 1 --steps 10000 --set train.init_from="$RUNS/gf-recon-v11/last.safetensors" \
+  --set train.lr=5e-4 --set data.image_size=128 --set data.train_shard_stride=3 \
+  --set data.val_grasps=256 --set train.num_workers=1 "${ON0[@]}"
+cp "$RUNS/gf-recon-v12/last.safetensors" model/checkpoints/gf-recon-v1.safetensors
