@@ -193,14 +193,16 @@ class GraspShardDataset(Dataset):
         self.cache_shards = max(int(cache_shards), 1)
         self.keys = CLOUD_KEYS + (FIELD_KEYS if self.queries_per_grasp > 0 else ())
         self.keys += PARAM_KEYS if self.with_params or self.with_frame else ()
-        if int(shard_stride) < 1:
+        stride = int(shard_stride)
+        if stride < 1:
             raise ValueError(f"shard_stride must be >= 1, got {shard_stride}")
-        self.paths = [p for p in shard_paths(self.root, split)
-                      if shard_number(p) % int(shard_stride) == 0]
+        self.paths = shard_paths(self.root, split)
+        if stride > 1:  # only then are the names read (any names work without a stride)
+            self.paths = [p for p in self.paths if shard_number(p) % stride == 0]
         if not self.paths:
             raise FileNotFoundError(f"no {split} shards under {self.root / 'shards'}"
-                                    + (f" with a number divisible by {shard_stride}"
-                                       if shard_stride != 1 else ""))
+                                    + (f" with a number divisible by {stride}"
+                                       if stride > 1 else ""))
         index: list[tuple[int, int]] = []
         for s, path in enumerate(self.paths):
             with np.load(path, allow_pickle=False) as npz:

@@ -130,3 +130,8 @@ def test_shard_stride_keeps_the_shards_whose_number_it_divides(tmp_path: Path) -
         GraspShardDataset(root, "train", queries_per_grasp=0, shard_stride=5)
     with pytest.raises(ValueError, match="not a shard name"):
         shard_number("shards/train.npz")
+    odd = root / "shards" / "train-extra.npz"  # any name works without a stride
+    (root / "shards" / names[1]).rename(odd)
+    manifest["splits"]["train"] = ["train-extra"]
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    assert GraspShardDataset(root, "train", queries_per_grasp=0).paths == [odd]

@@ -284,7 +284,8 @@ def add_views(root: str | Path, views: int = 8, splits: Iterable[str] = ("train"
     if not (root / "manifest.json").is_file():
         raise FileNotFoundError(f"{root} has no manifest.json (build the dataset first)")
     todo = [(str(root), str(p), int(views)) for split in splits for p in shard_paths(root, split)
-            if shard_number(p) % shard_stride == 0 and not views_done(root, p.stem, views)]
+            if (shard_stride == 1 or shard_number(p) % shard_stride == 0)
+            and not views_done(root, p.stem, views)]
     written: list[dict[str, Any]] = []
     if not todo:
         return written
