@@ -104,6 +104,16 @@ def shard_number(path: str | Path) -> int:
     return int(number)
 
 
+def strided_shards(paths: list[Path], stride: int) -> list[Path]:
+    """The shards of ``paths`` whose number ``stride`` divides (all of them, names unread,
+    for a stride of 1); raises ValueError for a stride below 1."""
+    if int(stride) < 1:
+        raise ValueError(f"shard_stride must be >= 1, got {stride}")
+    if int(stride) == 1:  # any names work without a stride
+        return list(paths)
+    return [p for p in paths if shard_number(p) % int(stride) == 0]
+
+
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """Uniform random rotation matrix (3, 3) from ``rng`` (normalised Gaussian quaternion)."""
     q = rng.normal(size=4)
@@ -194,11 +204,7 @@ class GraspShardDataset(Dataset):
         self.keys = CLOUD_KEYS + (FIELD_KEYS if self.queries_per_grasp > 0 else ())
         self.keys += PARAM_KEYS if self.with_params or self.with_frame else ()
         stride = int(shard_stride)
-        if stride < 1:
-            raise ValueError(f"shard_stride must be >= 1, got {shard_stride}")
-        self.paths = shard_paths(self.root, split)
-        if stride > 1:  # only then are the names read (any names work without a stride)
-            self.paths = [p for p in self.paths if shard_number(p) % stride == 0]
+        self.paths = strided_shards(shard_paths(self.root, split), stride)
         if not self.paths:
             raise FileNotFoundError(f"no {split} shards under {self.root / 'shards'}"
                                     + (f" with a number divisible by {stride}"

@@ -274,7 +274,7 @@ def add_views(root: str | Path, views: int = 8, splits: Iterable[str] = ("train"
     """
     import multiprocessing as mp
 
-    from training.dataset import shard_number, shard_paths
+    from training.dataset import shard_paths, strided_shards
 
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
@@ -283,9 +283,9 @@ def add_views(root: str | Path, views: int = 8, splits: Iterable[str] = ("train"
     root = Path(root)
     if not (root / "manifest.json").is_file():
         raise FileNotFoundError(f"{root} has no manifest.json (build the dataset first)")
-    todo = [(str(root), str(p), int(views)) for split in splits for p in shard_paths(root, split)
-            if (shard_stride == 1 or shard_number(p) % shard_stride == 0)
-            and not views_done(root, p.stem, views)]
+    todo = [(str(root), str(p), int(views)) for split in splits
+            for p in strided_shards(shard_paths(root, split), shard_stride)
+            if not views_done(root, p.stem, views)]
     written: list[dict[str, Any]] = []
     if not todo:
         return written
