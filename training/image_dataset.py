@@ -95,6 +95,18 @@ class ImageGraspDataset(GraspShardDataset):
     extra_views : bool
         When augmenting, also draw from the shards' extra views (``<root>/views/``, see
         :mod:`training.data.views`) where they exist; ignored without ``augment``.
+    far_fraction : float
+        Share of an item's queries drawn uniformly in the hand-root cube of half side
+        ``far_half_m`` but outside the scene box that the stored queries cover (the
+        surfaces' bounding box padded by ``far_margin_m``), instead of stored queries. The
+        stored queries never leave that box, so without these the fields are unsupervised
+        over most of the volume the Reconstructor meshes, and the object field grows blobs
+        there. Their targets are the distance to the surfaces' box (a lower bound of both
+        SDFs, at least ``far_margin_m``, beyond the loss clamp); part -1. 0: none.
+    far_half_m, far_margin_m : float
+        The far queries' cube half side (default 0.26 m: the Reconstructor's object box)
+        and their margin around the surfaces' box (default 4.5 cm, the build's
+        uniform-query padding), metres.
 
     Notes
     -----
@@ -115,7 +127,8 @@ class ImageGraspDataset(GraspShardDataset):
                  colour: float = 0.3, blur_prob: float = 0.3, blur_radius: float = 1.5,
                  cache_shards: int = 2, extra_keys: tuple[str, ...] = (),
                  extra_views: bool = True, object_inside_fraction: float = 0.0,
-                 shard_stride: int = 1):
+                 shard_stride: int = 1, far_fraction: float = 0.0, far_half_m: float = 0.26,
+                 far_margin_m: float = 0.045):
         super().__init__(root, split, queries_per_grasp=queries_per_grasp,
                          object_points=object_points, seed=seed, max_grasps=max_grasps,
                          cache_shards=cache_shards, shard_stride=shard_stride)
@@ -135,6 +148,14 @@ class ImageGraspDataset(GraspShardDataset):
             raise ValueError(f"object_inside_fraction must be in [0, 1), got "
                              f"{object_inside_fraction}")
         self.object_inside_fraction = float(object_inside_fraction)
+        if not 0.0 <= far_fraction < 1.0:
+            raise ValueError(f"far_fraction must be in [0, 1), got {far_fraction}")
+        if not 0.0 < far_margin_m < far_half_m:
+            raise ValueError(f"need 0 < far_margin_m < far_half_m, got {far_margin_m}, "
+                             f"{far_half_m}")
+        self.far_fraction = float(far_fraction)
+        self.far_half_m = float(far_half_m)
+        self.far_margin_m = float(far_margin_m)
         # Extra views per shard (0: none or not used); their arrays are memory-mapped.
         self.extra_view_counts = [view_count(self.root, p.stem) if (augment and extra_views)
                                   else 0 for p in self.paths]
@@ -208,6 +229,29 @@ class ImageGraspDataset(GraspShardDataset):
         rest = rng.choice(total_q, size=n - n_in, replace=n - n_in > total_q)
         return np.sort(np.concatenate([picked_in, rest]))
 
+    def far_queries(self, surface_gf: np.ndarray, n: int, rng: np.random.Generator,
+                    max_rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """Up to ``n`` points (k, 3) uniform in the cube of half side ``far_half_m`` (GF units)
+        outside the box of ``surface_gf`` (M, 3) padded by ``far_margin_m``, and their
+        distance to the unpadded box (k,), GF units: a lower bound of the hand and object
+        SDFs there. Rejection sampling, at most ``max_rounds`` rounds (k < n only when the
+        padded box fills nearly all of the cube)."""
+        lo, hi = surface_gf.min(axis=0), surface_gf.max(axis=0)
+        pad = self.far_margin_m * GF_SCALE
+        half = self.far_half_m * GF_SCALE
+        kept: list[np.ndarray] = []
+        have = 0
+        for _ in range(max_rounds):
+            if have >= n:
+                break
+            cand = rng.uniform(-half, half, size=(2 * n, 3))
+            out = np.any((cand < lo - pad) | (cand > hi + pad), axis=1)
+            kept.append(cand[out])
+            have += int(out.sum())
+        points = np.concatenate(kept)[:n] if kept else np.zeros((0, 3))
+        dist = np.linalg.norm(np.maximum(np.maximum(lo - points, points - hi), 0.0), axis=1)
+        return points.astype(np.float32), dist.astype(np.float32)
+
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         s, g = self.index[i]
         arr = self._shard(s)
@@ -226,6 +270,24 @@ class ImageGraspDataset(GraspShardDataset):
         sel = self.query_subset(arr, g, rng)
         part = arr["hand_part"][g][sel].astype(np.int64)
         part[part == FAR_PART] = -1
+        queries = to_frame(arr["query_points"][g][sel])
+        hand_sdf = torch.from_numpy(arr["hand_sdf"][g][sel].astype(np.float32)
+                                    * np.float32(GF_SCALE))
+        object_sdf = torch.from_numpy(arr["object_sdf"][g][sel].astype(np.float32)
+                                      * np.float32(GF_SCALE))
+        n_far = int(round(self.far_fraction * len(sel))) if self.augment else 0
+        if n_far:
+            surface = to_frame(np.concatenate([arr["hand_points"][g],
+                                               arr["object_points"][g]])).numpy()
+            far, bound = self.far_queries(surface, n_far, rng)
+            k = len(far)  # they replace k stored queries drawn at random (``sel`` is sorted)
+            if k:
+                keep = np.sort(rng.permutation(len(sel))[:len(sel) - k])
+                kt = torch.from_numpy(keep)
+                queries = torch.cat([queries[kt], torch.from_numpy(far)])
+                hand_sdf = torch.cat([hand_sdf[kt], torch.from_numpy(bound)])
+                object_sdf = torch.cat([object_sdf[kt], torch.from_numpy(bound)])
+                part = np.concatenate([part[keep], np.full(k, -1, dtype=np.int64)])
         n_obj = arr["object_points"].shape[1]
         obj_sel = np.sort(rng.choice(n_obj, size=self.num_object_points,
                                      replace=self.num_object_points > n_obj))
@@ -233,11 +295,9 @@ class ImageGraspDataset(GraspShardDataset):
         joints = to_frame(arr["hand_joints"][g])
         return {
             "image": image,
-            "query_points": to_frame(arr["query_points"][g][sel]),
-            "hand_sdf": torch.from_numpy(arr["hand_sdf"][g][sel].astype(np.float32)
-                                         * np.float32(GF_SCALE)),
-            "object_sdf": torch.from_numpy(arr["object_sdf"][g][sel].astype(np.float32)
-                                           * np.float32(GF_SCALE)),
+            "query_points": queries,
+            "hand_sdf": hand_sdf,
+            "object_sdf": object_sdf,
             "hand_part": torch.from_numpy(part),
             "object_points": torch.from_numpy(obj),
             "hand_joints": joints,
@@ -261,7 +321,8 @@ def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
     ``data`` section: ``image_size``, ``queries_per_grasp``, ``object_points``,
     ``augment`` (default true), ``extra_views`` (default true: draw training images from
     the extra views too where ``graspfield data add-views`` wrote them),
-    ``object_inside_fraction`` (default 0; training set only), ``train_shard_stride``
+    ``object_inside_fraction`` and ``far_fraction`` (default 0; training set only),
+    ``train_shard_stride``
     (default 1; train only the shards whose number it divides) and optional
     ``crop_scale``, ``crop_shift``, ``colour``, ``blur_prob``. The validation set is None
     when the dataset has no val split."""
@@ -276,6 +337,7 @@ def image_splits(config: Mapping[str, Any], root: str | Path, seed: int
                               extra_views=bool(dcfg.get("extra_views", True)),
                               object_inside_fraction=float(dcfg.get("object_inside_fraction", 0.0)),
                               shard_stride=int(dcfg.get("train_shard_stride", 1)),
+                              far_fraction=float(dcfg.get("far_fraction", 0.0)),
                               **common, **aug)
     try:
         val: ImageGraspDataset | None = ImageGraspDataset(

@@ -186,3 +186,48 @@ def test_object_inside_fraction_oversamples_inside_queries(rendered: Path) -> No
     assert torch.equal(inside[0]["query_points"], item["query_points"])
     with pytest.raises(ValueError):
         ImageGraspDataset(rendered, "train", object_inside_fraction=1.0, **kw)
+
+
+def test_far_fraction_adds_queries_outside_the_stored_query_box(rendered: Path) -> None:
+    kw = {"image_size": 32, "queries_per_grasp": 400, "object_points": 32, "augment": True}
+    plain = ImageGraspDataset(rendered, "train", **kw)
+    far = ImageGraspDataset(rendered, "train", far_fraction=0.25, **kw)
+    pad = 0.045 * GF_SCALE
+    for i in range(2):
+        item = far[i]
+        assert item["query_points"].shape == (400, 3) and item["hand_part"].shape == (400,)
+        # a far query's two targets are the same lower bound; stored queries never tie
+        tied = item["hand_sdf"] == item["object_sdf"]
+        assert int(tied.sum()) == 100
+        assert int((plain[i]["hand_sdf"] == plain[i]["object_sdf"]).sum()) == 0
+        assert torch.all(item["hand_sdf"][tied] >= pad - 1e-5)
+        assert torch.all(item["hand_part"][tied] == -1)
+        assert float(item["query_points"][tied].abs().max()) <= 0.26 * GF_SCALE + 1e-5
+    # seeded: the same draw twice; validation (no augmentation) adds none
+    assert torch.equal(far[0]["query_points"], far[0]["query_points"])
+    plain_val = ImageGraspDataset(rendered, "train", **{**kw, "augment": False})
+    far_val = ImageGraspDataset(rendered, "train", far_fraction=0.25, **{**kw, "augment": False})
+    assert torch.equal(far_val[0]["query_points"], plain_val[0]["query_points"])
+    with pytest.raises(ValueError):
+        ImageGraspDataset(rendered, "train", far_fraction=1.0, **kw)
+    with pytest.raises(ValueError):
+        ImageGraspDataset(rendered, "train", far_margin_m=0.3, **kw)
+
+
+def test_far_queries_lie_outside_the_padded_surface_box(rendered: Path) -> None:
+    ds = ImageGraspDataset(rendered, "train", image_size=32, queries_per_grasp=64,
+                           object_points=32, far_fraction=0.5)
+    rng = np.random.default_rng(0)
+    surface = rng.uniform(-0.1, 0.2, size=(500, 3))
+    points, bound = ds.far_queries(surface, 300, rng)
+    assert points.shape == (300, 3) and bound.shape == (300,)
+    lo, hi = surface.min(0), surface.max(0)
+    pad = 0.045 * GF_SCALE
+    assert np.all(np.any((points < lo - pad) | (points > hi + pad), axis=1))
+    assert np.all(np.abs(points) <= 0.26 * GF_SCALE)
+    # the bound is the distance to the box: at least the padding, at most the true distance
+    nearest = np.linalg.norm(points[:, None] - surface[None], axis=2).min(1)
+    assert np.all(bound >= pad - 1e-6) and np.all(bound <= nearest + 1e-6)
+    # a box that fills the cube leaves nothing to draw, within the bounded rounds
+    none, _ = ds.far_queries(np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]), 10, rng)
+    assert none.shape == (0, 3)
