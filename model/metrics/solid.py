@@ -11,7 +11,11 @@ rebuilding it per metric: build it with ``Solid(vertices, faces)`` and pass it a
 Inside tests use libigl's fast (hierarchical) generalised winding number, inside where
 it exceeds 1/2; it agrees with the exact winding number except within a hair of the
 surface, where every metric here is insensitive to the sign (contact counts points
-within 2 mm on either side, depth and volume take what lies clearly inside).
+within 2 mm on either side, depth and volume take what lies clearly inside). The winding
+number's hierarchy is built once per solid, on the first inside test
+(``igl.FastWindingNumberBVH``; ``igl.fast_winding_number`` rebuilt it on every call, ~45 ms
+for a 20k-face hand, which made the hierarchical intersection volume, dozens of small
+queries, most of a reconstruction's metrics time).
 """
 
 from __future__ import annotations
@@ -90,6 +94,7 @@ class Solid:
         self.upper = self.vertices.max(axis=0)
         self._tree = igl.AABB()
         self._tree.init(self.vertices, self.faces)
+        self._winding: object | None = None  # igl.FastWindingNumberBVH, built when first needed
 
     def distance(self, points: ArrayLike) -> np.ndarray:
         """Unsigned distance (n,) metres of ``points`` (n, 3) metres to the surface."""
@@ -104,7 +109,13 @@ class Solid:
         p = as_points(points)
         if len(p) == 0:
             return np.zeros(0, dtype=bool)
-        return contains(p, self.vertices, self.faces)
+        if not hasattr(igl, "FastWindingNumberBVH"):  # libigl < 2.6: rebuilt per call
+            return contains(p, self.vertices, self.faces)
+        if self._winding is None:
+            tree = igl.FastWindingNumberBVH()
+            tree.init(self.vertices, self.faces)
+            self._winding = tree
+        return np.asarray(self._winding.winding_number(p)) > 0.5  # type: ignore[attr-defined]
 
     def signed_distance(self, points: ArrayLike) -> np.ndarray:
         """Signed distance (n,) metres, negative inside."""

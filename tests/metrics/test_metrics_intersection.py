@@ -88,3 +88,21 @@ def test_penetration_depth_is_zero_without_overlap():
     obj = _box((0.04, 0.04, 0.04), (0.0, 0.0, 0.0))
     hand = _box((0.02, 0.02, 0.02), (0.0, 0.0, 0.0305))  # 0.5 mm gap
     assert penetration_depth_cm(*hand, *obj) == 0.0
+
+
+def test_solid_inside_test_matches_the_per_call_winding_number():
+    """Solid keeps one winding-number hierarchy for all its inside tests; the answers are
+    those of model.geometry.voxels.contains (which rebuilds it per call)."""
+    from model.geometry.voxels import contains
+    from model.metrics.solid import Solid
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    solid = Solid(mesh.vertices, mesh.faces)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        points = rng.uniform(-0.04, 0.04, size=(500, 3))
+        inside = solid.contains(points)
+        assert np.array_equal(inside, contains(points, solid.vertices, solid.faces))
+        # the polygonal sphere differs from the round one only in a thin shell
+        assert np.mean(inside == (np.linalg.norm(points, axis=1) < 0.03)) > 0.98
+    assert solid.contains(np.zeros((0, 3))).shape == (0,)
