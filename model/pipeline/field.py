@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal
@@ -31,6 +32,12 @@ PAD_ROWS = 256
 """Decoder calls are padded to a multiple of this many points (see ``LatentField``):
 random row counts ran at 117k queries/s, counts rounded to 512 at 342-373k, fixed 4096
 at 415-460k (one latent, 2 threads, ``/tmp``-style micro-benchmark in session 14)."""
+
+MEMO_MAX_POINTS = 65_536
+"""Most query points whose decoder outputs a :class:`LatentField` keeps for repeated
+:meth:`LatentField.sdf` calls (~0.8 MB). The Reconstructor meshes the hand and the object of
+one latent in the same cube, so both meshes' first stages query the same 33³ grid: the
+object mesh reads it from the memo instead of decoding it again."""
 
 
 @dataclass
@@ -325,6 +332,9 @@ class LatentField:
         self.chunk_size = int(chunk_size)
         self.bf16 = bool(bf16)
         self.num_queries = 0
+        self.memo_hits = 0  # points answered from the memo (not counted in num_queries)
+        self._memo: dict[bytes, dict[str, torch.Tensor]] = {}
+        self._memo_points = 0
         with torch.no_grad():
             self._fast = _fast_decoder(net, self.latent, self.bf16) if fast else None
             self._hand_box = _local_hand_box(net, self.latent)
@@ -380,10 +390,25 @@ class LatentField:
         """A numpy field ``(n, 3) GF -> (n,) GF units`` for :func:`extract_mesh`."""
 
         def field(points: NDArray[np.float32]) -> NDArray[np.float32]:
-            pts = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
-            return self._decode(pts, parts=False)[which].reshape(-1).numpy()
+            pts = np.ascontiguousarray(points, dtype=np.float32)
+            return self._memo_decode(pts)[which].reshape(-1).numpy()
 
         return field
+
+    def _memo_decode(self, points: NDArray[np.float32]) -> dict[str, torch.Tensor]:
+        """Both SDFs at ``points`` (n, 3), from the memo when the same points were decoded
+        before (byte-identical arrays; see :data:`MEMO_MAX_POINTS`)."""
+        key = hashlib.blake2b(points.tobytes(), digest_size=16).digest() + \
+            len(points).to_bytes(8, "little")
+        hit = self._memo.get(key)
+        if hit is not None:
+            self.memo_hits += len(points)
+            return hit
+        out = self._decode(torch.from_numpy(points), parts=False)
+        if self._memo_points + len(points) <= MEMO_MAX_POINTS:
+            self._memo[key] = {k: out[k] for k in ("hand_sdf", "object_sdf")}
+            self._memo_points += len(points)
+        return out
 
     def object_sdf_torch(self, points_gf: torch.Tensor) -> torch.Tensor:
         """Differentiable object SDF (GF units) at (B, N, 3) GF points, float32, no autocast."""

@@ -298,8 +298,23 @@ class Reconstructor:
                             chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz,
                             first_stage_resolution=cfg.first_stage_resolution)
 
+    def _object_half_gf(self) -> float:
+        """Half side (GF units) of the cube the object is meshed in: the object ball's with a
+        margin so its surface lies inside, or the whole GF cube when unbounded."""
+        radius = self.config.object_radius_m
+        r_gf = float(radius) * GF_SCALE if radius is not None else math.inf
+        return min(r_gf + 0.02, OBJECT_BOX_M * GF_SCALE)
+
+    def _hand_half_gf(self) -> float:
+        """Half side (GF units) of the hand's meshing cube: ``HAND_BOX_M``, or the object's
+        cube when that is within 5 cm of it (the default radius), so that both meshes' first
+        stages query the same grid and the object's is read from the field's memo."""
+        hand = min(HAND_BOX_M * GF_SCALE, 1.0)
+        obj = self._object_half_gf()
+        return obj if hand <= obj <= hand + 0.05 * GF_SCALE else hand
+
     def _hand_mesh(self, lf: LatentField):
-        return self._extract(lf.sdf("hand_sdf"), min(HAND_BOX_M * GF_SCALE, 1.0),
+        return self._extract(lf.sdf("hand_sdf"), self._hand_half_gf(),
                              float(self.config.hand_level_m) * GF_SCALE)
 
     def _object_mesh(self, lf: LatentField):
@@ -315,8 +330,7 @@ class Reconstructor:
                 values = np.maximum(values, np.linalg.norm(points, axis=1) - r_gf)
             return values.astype(np.float32)
 
-        # a margin so the ball's surface is inside the box; unbounded: the whole GF cube
-        return self._extract(bounded, min(r_gf + 0.02, OBJECT_BOX_M * GF_SCALE))
+        return self._extract(bounded, self._object_half_gf())
 
     def _fitted_hand(self, params: Any, vertices: torch.Tensor, joints: torch.Tensor,
                      fit_error_m: float) -> FittedHand:

@@ -298,3 +298,30 @@ def test_default_fit_weighs_the_joint_head_over_the_surface(tmp_path: Path) -> N
         errors[weight] = float(np.linalg.norm(res.hand.joints - joints, axis=1).mean())
     assert errors[default.keypoint_weight] < errors[1.0], errors
     assert errors[default.keypoint_weight] < 0.01, errors
+
+
+def test_object_mesh_reads_the_shared_first_stage_from_the_memo(
+        tiny_checkpoint: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Hand and object are meshed in one cube, so the object's first stage (the 33³ grid)
+    is answered by the field's memo: no second decode of it, and the same object mesh as
+    decoding it again."""
+    from model.pipeline import field as field_module
+
+    rec = Reconstructor.from_checkpoint(tiny_checkpoint, config=FAST)
+    assert rec._hand_half_gf() == rec._object_half_gf()
+    seen: list[field_module.LatentField] = []
+    real_init = field_module.LatentField.__init__
+
+    def spy(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        real_init(self, *args, **kwargs)
+        seen.append(self)
+
+    monkeypatch.setattr(field_module.LatentField, "__init__", spy)
+    image = sphere_scene_image()
+    res = rec.reconstruct(image, fit_hand=False, seed=0)
+    assert seen[-1].memo_hits == 33 ** 3
+    monkeypatch.setattr(field_module, "MEMO_MAX_POINTS", 0)
+    again = rec.reconstruct(image, fit_hand=False, seed=0)
+    assert seen[-1].memo_hits == 0
+    np.testing.assert_array_equal(res.object_vertices, again.object_vertices)
+    np.testing.assert_array_equal(res.hand_vertices, again.hand_vertices)
