@@ -117,3 +117,14 @@ graspfield train --config gf-recon-cpu-views-inside --data "$DEFAULT" --out "$RU
   --set train.lr=5e-4 --set data.image_size=128 --set data.train_shard_stride=3 \
   --set data.val_grasps=256 --set train.num_workers=1 "${ON0[@]}"
 cp "$RUNS/gf-recon-v12/last.safetensors" model/checkpoints/gf-recon-v1.safetensors
+
+# 4e. gf-recon-v1 v1.4 (bundled in session 21, replaces step 4d's file): stage 8, stage 7
+#     continued with an eighth of every item's queries outside the stored scene box
+#     (gf-recon-cpu-views-far: data.far_fraction=0.125, targets a lower bound of both SDFs),
+#     on the same shards and views as 4d, lr 5e-4, 10,000 steps (86 min at ~31 grasps/s on
+#     session 21's AVX-512 machine, next to a niced dataset build).
+graspfield train --config gf-recon-cpu-views-far --data "$DEFAULT" --out "$RUNS/gf-recon-v13" --bf16 \
+  --threads 1 --steps 10000 --set train.init_from="$RUNS/gf-recon-v12/last.safetensors" \
+  --set train.lr=5e-4 --set data.image_size=128 --set data.train_shard_stride=3 \
+  --set data.val_grasps=256 --set train.num_workers=1 "${ON0[@]}"
+cp "$RUNS/gf-recon-v13/last.safetensors" model/checkpoints/gf-recon-v1.safetensors
