@@ -102,7 +102,8 @@ class ImageGraspDataset(GraspShardDataset):
         stored queries never leave that box, so without these the fields are unsupervised
         over most of the volume the Reconstructor meshes, and the object field grows blobs
         there. Their targets are the distance to the surfaces' box (a lower bound of both
-        SDFs, at least ``far_margin_m``, beyond the loss clamp); part -1. 0: none.
+        SDFs, at least ``far_margin_m``, beyond the loss clamp); part -1. Training items
+        only (ignored without ``augment``, so validation reads the stored queries). 0: none.
     far_half_m, far_margin_m : float
         The far queries' cube half side (default 0.26 m: the Reconstructor's object box)
         and their margin around the surfaces' box (default 4.5 cm, the build's

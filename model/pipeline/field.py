@@ -391,7 +391,8 @@ class LatentField:
 
         def field(points: NDArray[np.float32]) -> NDArray[np.float32]:
             pts = np.ascontiguousarray(points, dtype=np.float32)
-            return self._memo_decode(pts)[which].reshape(-1).numpy()
+            # a copy: the memo's tensors must not change if a caller edits the answer
+            return self._memo_decode(pts)[which].reshape(-1).numpy().copy()
 
         return field
 
