@@ -51,9 +51,11 @@ def test_eval_reconstruct_writes_both_tables(tmp_path: Path) -> None:
         assert refined["count"] == mano["count"] and refined["joint error cm"] > 0
         assert 0.0 <= gf["contact ratio %"] <= 100.0
     # The tiny scene's hand sphere overlaps the object: the refinement takes the fitted hand
-    # (mostly) out of it.
-    assert (report["aligned"]["GF-MANO+R"]["intersection volume cm3"]
-            < report["aligned"]["GF-MANO"]["intersection volume cm3"])
+    # (mostly) out of it. Depth is the finer measure: the fitted hand's overlap here is one
+    # or two 0.5-cm voxels (0.125 cm³ each), so the volume may tie within one voxel.
+    refined_a, mano_a = report["aligned"]["GF-MANO+R"], report["aligned"]["GF-MANO"]
+    assert refined_a["intersection depth cm"] < mano_a["intersection depth cm"]
+    assert refined_a["intersection volume cm3"] <= mano_a["intersection volume cm3"] + 0.125 + 1e-9
     # Alignment minimises the Chamfer distance (scale + translation ICP): never worse here.
     assert (report["aligned"]["GF"]["hand CD mean cm2"]
             <= report["unaligned"]["GF"]["hand CD mean cm2"] + 1e-9)
