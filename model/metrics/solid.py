@@ -25,7 +25,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from model.geometry.sdf import as_mesh, as_points
-from model.geometry.voxels import contains
 
 __all__ = ["Solid", "close_boundary_loops"]
 
@@ -109,8 +108,6 @@ class Solid:
         p = as_points(points)
         if len(p) == 0:
             return np.zeros(0, dtype=bool)
-        if not hasattr(igl, "FastWindingNumberBVH"):  # libigl < 2.6: rebuilt per call
-            return contains(p, self.vertices, self.faces)
         if self._winding is None:
             tree = igl.FastWindingNumberBVH()
             tree.init(self.vertices, self.faces)
