@@ -26,6 +26,7 @@ origin at the hand root (the wrist joint), metres — the paper's hand-root-cent
 
 from __future__ import annotations
 
+import concurrent.futures
 import math
 import time
 from dataclasses import dataclass, field
@@ -144,6 +145,9 @@ class ReconstructorConfig:
     refine_points : object-surface samples the refinement reads (its signed distance grid
         and its snap to contact)
     metrics : compute contact / penetration metrics
+    overlap : with two or more torch threads, mesh the object in a second thread while the
+        hand is fitted (the same meshes and fit; ``timings["object_mesh_wait"]`` is how long
+        the fit then waited for it)
     """
 
     resolution: int = 64
@@ -163,6 +167,7 @@ class ReconstructorConfig:
     refine_config: RefineConfig = field(default_factory=lambda: RefineConfig(**RECON_REFINE))
     refine_points: int = 3000
     metrics: bool = True
+    overlap: bool = True
 
 
 def as_rgb_array(image: ArrayLike | Image.Image) -> NDArray[np.uint8]:
@@ -332,6 +337,12 @@ class Reconstructor:
 
         return self._extract(bounded, self._object_half_gf())
 
+    def _timed_object_mesh(self, lf: LatentField, threads: int) -> tuple[Any, float]:
+        """(object mesh, seconds) on ``threads`` torch threads (this thread's setting)."""
+        torch.set_num_threads(threads)
+        t = time.perf_counter()
+        return self._object_mesh(lf), time.perf_counter() - t
+
     def _fitted_hand(self, params: Any, vertices: torch.Tensor, joints: torch.Tensor,
                      fit_error_m: float) -> FittedHand:
         """A :class:`FittedHand` from hand parameters (1, ·), vertices (1, V, 3) and joints
@@ -433,25 +444,43 @@ class Reconstructor:
         hand_v = (hand_mesh.vertices / GF_SCALE).astype(np.float64)
         parts = vertex_parts(lf, hand_mesh.vertices)
         timings["hand_mesh"] = time.perf_counter() - t
-        t = time.perf_counter()
-        obj_mesh = self._object_mesh(lf)
+        fitting = fit_hand and len(hand_v) >= MIN_HAND_VERTICES
+        threads = torch.get_num_threads()
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+            # The object is meshed in a second thread while the hand is fitted: the fit is
+            # many small ops that one thread runs as fast as several, so it keeps one of this
+            # call's torch threads and the meshing gets the others (never more CPUs in all
+            # than torch.get_num_threads()).
+            if fitting and cfg.overlap and threads >= 2:
+                torch.set_num_threads(1)
+                meshing = pool.submit(self._timed_object_mesh, lf, threads - 1)
+            else:
+                meshing = None
+                obj_mesh, timings["object_mesh"] = self._timed_object_mesh(lf, threads)
+            try:
+                fitted: FittedHand | None = None
+                if fitting:
+                    t = time.perf_counter()
+                    keypoints = self.predicted_joints(latent) if cfg.joint_head else None
+                    out = fit_hand_model(self.hand, [hand_v], [parts], cfg.fit, seed=seed,
+                                         keypoints=None if keypoints is None
+                                         else keypoints[None])
+                    timings["fit"] = time.perf_counter() - t
+                    fitted = self._fitted_hand(out.params, out.vertices, out.joints,
+                                               float(out.fit_error_m[0]))
+            finally:
+                if meshing is not None:
+                    t = time.perf_counter()
+                    obj_mesh, timings["object_mesh"] = meshing.result()
+                    timings["object_mesh_wait"] = time.perf_counter() - t
+                    torch.set_num_threads(threads)
         obj_v = (obj_mesh.vertices / GF_SCALE).astype(np.float64)
         obj_f = np.asarray(obj_mesh.faces, dtype=np.int64)
-        timings["object_mesh"] = time.perf_counter() - t
 
-        fitted: FittedHand | None = None
-        if fit_hand and len(hand_v) >= MIN_HAND_VERTICES:
+        if fitted is not None and (cfg.refine if refine is None else refine) and len(obj_f):
             t = time.perf_counter()
-            keypoints = self.predicted_joints(latent) if cfg.joint_head else None
-            out = fit_hand_model(self.hand, [hand_v], [parts], cfg.fit, seed=seed,
-                                 keypoints=None if keypoints is None else keypoints[None])
-            timings["fit"] = time.perf_counter() - t
-            fitted = self._fitted_hand(out.params, out.vertices, out.joints,
-                                       float(out.fit_error_m[0]))
-            if (cfg.refine if refine is None else refine) and len(obj_f):
-                t = time.perf_counter()
-                fitted = self._refine(fitted, obj_v, obj_f, seed)
-                timings["refine"] = time.perf_counter() - t
+            fitted = self._refine(fitted, obj_v, obj_f, seed)
+            timings["refine"] = time.perf_counter() - t
 
         metrics = fitted_metrics = None
         if cfg.metrics and len(obj_f) and len(hand_v) >= MIN_HAND_VERTICES:

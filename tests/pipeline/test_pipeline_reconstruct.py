@@ -325,3 +325,33 @@ def test_object_mesh_reads_the_shared_first_stage_from_the_memo(
     assert seen[-1].memo_hits == 0
     np.testing.assert_array_equal(res.object_vertices, again.object_vertices)
     np.testing.assert_array_equal(res.hand_vertices, again.hand_vertices)
+
+
+def test_overlapped_object_meshing_gives_the_same_result(tiny_checkpoint: Path) -> None:
+    """With two torch threads the object is meshed in a second thread during the fit: the
+    same meshes and fitted hand as one after the other, and the caller's thread count is
+    restored."""
+    import dataclasses
+
+    import torch
+
+    image = sphere_scene_image()
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        results = {}
+        for overlap in (False, True):
+            cfg = dataclasses.replace(FAST, overlap=overlap)
+            results[overlap] = Reconstructor.from_checkpoint(tiny_checkpoint, config=cfg) \
+                .reconstruct(image, fit_hand=True, seed=5)
+            assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    serial, overlapped = results[False], results[True]
+    assert "object_mesh_wait" in overlapped.timings
+    assert "object_mesh_wait" not in serial.timings
+    np.testing.assert_array_equal(serial.object_vertices, overlapped.object_vertices)
+    np.testing.assert_array_equal(serial.hand_vertices, overlapped.hand_vertices)
+    assert serial.hand is not None and overlapped.hand is not None
+    np.testing.assert_allclose(serial.hand.vertices, overlapped.hand.vertices, atol=1e-6)
+    np.testing.assert_allclose(serial.hand.joints, overlapped.hand.joints, atol=1e-6)
