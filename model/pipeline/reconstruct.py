@@ -84,6 +84,13 @@ images, hand Chamfer of the field's mesh (GF row) at 0 / 3 / 5 / 7 mm: unaligned
 and the joint head, 1.51 / 1.52 / 1.51 / 1.50 cm² (docs/MODEL_CARD.md, session 19)."""
 
 RECON_REFINE = {"contact_reach_m": 0.01}
+#: The crop ensemble (``ReconstructorConfig.crop_ensemble``): (scale offset, (x, y) shift) of
+#: each crop, the scale added to ``crop_scale``, the shift in fractions of the crop's side, as
+#: :func:`~model.pipeline.image_io.square_box` takes them. Five scales within training's
+#: jitter range (1.15-1.45 around 1.3) times three centres along one diagonal.
+CROP_ENSEMBLE: tuple[tuple[float, tuple[float, float]], ...] = tuple(
+    (ds, shift) for ds in (0.0, -0.15, -0.08, 0.07, 0.15)
+    for shift in ((0.0, 0.0), (0.06, 0.06), (-0.06, -0.06)))
 """The refinement's settings here, over :class:`RefineConfig`'s: finger pads are pulled onto
 the field's object only from within 1 cm (the Generator: 2 cm). The object mesh is a blob, and
 pulling from farther moved a well-fitted hand off. gf-recon-v1 v1.2, the same fitted hands
@@ -148,6 +155,10 @@ class ReconstructorConfig:
     overlap : with two or more torch threads, mesh the object in a second thread while the
         hand is fitted (the same meshes and fit; ``timings["object_mesh_wait"]`` is how long
         the fit then waited for it)
+    crop_ensemble : encode the image in the :data:`CROP_ENSEMBLE` crops (15 scales and
+        centres around the mean crop, within training's crop jitter) and decode the mean of
+        their latents; off: the mean crop alone. The joint head is linear in the latent, so
+        this averages its joints over the crops
     """
 
     resolution: int = 64
@@ -168,6 +179,7 @@ class ReconstructorConfig:
     refine_points: int = 3000
     metrics: bool = True
     overlap: bool = True
+    crop_ensemble: bool = True
 
 
 def as_rgb_array(image: ArrayLike | Image.Image) -> NDArray[np.uint8]:
@@ -250,26 +262,30 @@ class Reconstructor:
         }
 
     # ------------------------------------------------------------------ stages
-    def preprocess(self, image: ArrayLike | Image.Image, box: Box | None = None
-                   ) -> tuple[torch.Tensor, Box]:
-        """The network input (1, 3, S, S) and the square crop box used (pixels).
+    def preprocess(self, image: ArrayLike | Image.Image, box: Box | None = None,
+                   ensemble: bool = False) -> tuple[torch.Tensor, Box]:
+        """The network input (K, 3, S, S) and the square mean crop box (pixels).
 
         ``box`` is a tight box around hand and object ``(x0, y0, x1, y1)``; without it the
-        foreground box is used, and the whole image when nothing stands out.
+        foreground box is used, and the whole image when nothing stands out. K is 1 (the
+        mean crop), or with ``ensemble`` ``len(CROP_ENSEMBLE)`` (the mean crop first).
         """
         rgb = as_rgb_array(image)
         h, w = rgb.shape[:2]
         tight = box if box is not None else foreground_box(rgb)
         if tight is None:
             tight = (0.0, 0.0, float(w), float(h))
-        crop_box = square_box(tight, self.config.crop_scale)
-        crop = crop_resize(rgb, crop_box, self.image_size)
-        return to_tensor(crop)[None], crop_box
+        scale = float(self.config.crop_scale)
+        crops = CROP_ENSEMBLE if ensemble else ((0.0, (0.0, 0.0)),)
+        tensors = [to_tensor(crop_resize(rgb, square_box(tight, scale + ds, shift),
+                                         self.image_size))[None] for ds, shift in crops]
+        return torch.cat(tensors), square_box(tight, scale)
 
     def encode(self, image_tensor: torch.Tensor, object_points: ArrayLike | None = None,
                seed: int = 0) -> torch.Tensor:
-        """Decoder latent (1, D) of a preprocessed image (and the known object's points,
-        (N, 3) metres in its own frame; centred here and subsampled with ``seed``)."""
+        """Decoder latents (K, D) of K preprocessed crops (K, 3, S, S) of one image (and the
+        known object's points, (N, 3) metres in its own frame; centred here and subsampled
+        with ``seed``, the same for every crop)."""
         obj = None
         if self.needs_object:
             if object_points is None:
@@ -281,6 +297,7 @@ class Reconstructor:
             idx = np.random.default_rng(seed).choice(len(pts), self.num_object_points,
                                                      replace=len(pts) < self.num_object_points)
             obj = torch.as_tensor(pts[idx] * GF_SCALE, dtype=torch.float32)[None]
+            obj = obj.expand(len(image_tensor), -1, -1)
         with torch.no_grad():
             return self.net.encode(image_tensor, obj)
 
@@ -432,10 +449,10 @@ class Reconstructor:
         cfg = self.config
         t0 = time.perf_counter()
         timings: dict[str, float] = {}
-        tensor, crop_box = self.preprocess(image, box)
+        tensor, crop_box = self.preprocess(image, box, ensemble=cfg.crop_ensemble)
         timings["preprocess"] = time.perf_counter() - t0
         t = time.perf_counter()
-        latent = self.encode(tensor, object_points, seed)
+        latent = self.encode(tensor, object_points, seed).mean(0, keepdim=True)
         lf = LatentField(self.net, latent[0], cfg.chunk_size, cfg.bf16)
         timings["encode"] = time.perf_counter() - t
 

@@ -355,3 +355,54 @@ def test_overlapped_object_meshing_gives_the_same_result(tiny_checkpoint: Path) 
     assert serial.hand is not None and overlapped.hand is not None
     np.testing.assert_allclose(serial.hand.vertices, overlapped.hand.vertices, atol=1e-6)
     np.testing.assert_allclose(serial.hand.joints, overlapped.hand.joints, atol=1e-6)
+
+
+def test_crop_ensemble_decodes_the_mean_latent_of_its_crops(
+        tiny_checkpoint: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``crop_ensemble`` encodes the image in every CROP_ENSEMBLE crop (the mean crop first)
+    and decodes the mean of their latents; off, the mean crop's latent alone."""
+    import dataclasses
+
+    import torch
+
+    from model.pipeline import reconstruct as recon_module
+
+    image = sphere_scene_image()
+    rec = Reconstructor.from_checkpoint(tiny_checkpoint, config=FAST)
+    single, box = rec.preprocess(image)
+    crops, same_box = rec.preprocess(image, ensemble=True)
+    assert single.shape[0] == 1 and crops.shape == (len(recon_module.CROP_ENSEMBLE),
+                                                    *single.shape[1:])
+    assert same_box == box
+    torch.testing.assert_close(crops[:1], single)
+    assert not torch.equal(crops[1], crops[0])
+    latents = rec.encode(crops)
+    assert latents.shape[0] == len(recon_module.CROP_ENSEMBLE)
+    seen: list[torch.Tensor] = []
+    real_init = recon_module.LatentField.__init__
+
+    def spy(self, net, latent, *args, **kwargs):  # type: ignore[no-untyped-def]
+        seen.append(latent.clone())
+        real_init(self, net, latent, *args, **kwargs)
+
+    monkeypatch.setattr(recon_module.LatentField, "__init__", spy)
+    for ensemble, expected in ((True, latents.mean(0)), (False, rec.encode(single)[0])):
+        Reconstructor.from_checkpoint(
+            tiny_checkpoint, config=dataclasses.replace(FAST, crop_ensemble=ensemble)
+        ).reconstruct(image, fit_hand=False, seed=0)
+        torch.testing.assert_close(seen[-1], expected)
+
+
+def test_crop_ensemble_gives_every_crop_the_same_known_object(tmp_path: Path) -> None:
+    import torch
+
+    path = write_tiny_recon_checkpoint(tmp_path / "known.safetensors", known_object=True,
+                                       steps=5)
+    rec = Reconstructor.from_checkpoint(path, config=FAST)
+    pts = np.random.default_rng(0).normal(size=(200, 3)) * 0.03
+    crops, _ = rec.preprocess(sphere_scene_image(), ensemble=True)
+    latents = rec.encode(crops, pts, seed=1)
+    assert latents.shape[0] == len(crops)
+    torch.testing.assert_close(latents[3:4], rec.encode(crops[3:4], pts, seed=1))
+    object_code = latents[:, -8:]  # tiny_config's known-object code (code_dim 8)
+    torch.testing.assert_close(object_code, object_code[:1].expand_as(object_code))
