@@ -84,13 +84,6 @@ images, hand Chamfer of the field's mesh (GF row) at 0 / 3 / 5 / 7 mm: unaligned
 and the joint head, 1.51 / 1.52 / 1.51 / 1.50 cm² (docs/MODEL_CARD.md, session 19)."""
 
 RECON_REFINE = {"contact_reach_m": 0.01}
-#: The crop ensemble (``ReconstructorConfig.crop_ensemble``): (scale offset, (x, y) shift) of
-#: each crop, the scale added to ``crop_scale``, the shift in fractions of the crop's side, as
-#: :func:`~model.pipeline.image_io.square_box` takes them. Five scales within training's
-#: jitter range (1.15-1.45 around 1.3) times three centres along one diagonal.
-CROP_ENSEMBLE: tuple[tuple[float, tuple[float, float]], ...] = tuple(
-    (ds, shift) for ds in (0.0, -0.15, -0.08, 0.07, 0.15)
-    for shift in ((0.0, 0.0), (0.06, 0.06), (-0.06, -0.06)))
 """The refinement's settings here, over :class:`RefineConfig`'s: finger pads are pulled onto
 the field's object only from within 1 cm (the Generator: 2 cm). The object mesh is a blob, and
 pulling from farther moved a well-fitted hand off. gf-recon-v1 v1.2, the same fitted hands
@@ -99,6 +92,14 @@ refined both ways, 2 cm against 1 cm (docs/MODEL_CARD.md, session 18):
   0.45 against 0.09 cm³, contact 90 % both.
 - 40 test images, aligned: 1.15 against 1.03 cm², joints 2.14 against 2.00 cm; unaligned
   3.56 against 3.09 cm², 3.15 against 2.90 cm; 0.27 against 0.10 cm³, contact 92.5 % both."""
+
+#: The crop ensemble (``ReconstructorConfig.crop_ensemble``): (scale offset, (x, y) shift) of
+#: each crop, the scale added to ``crop_scale``, the shift in fractions of the crop's side, as
+#: :func:`~model.pipeline.image_io.square_box` takes them. Five scales within training's
+#: jitter range (1.15-1.45 around 1.3) times three centres along one diagonal.
+CROP_ENSEMBLE: tuple[tuple[float, tuple[float, float]], ...] = tuple(
+    (ds, shift) for ds in (0.0, -0.15, -0.08, 0.07, 0.15)
+    for shift in ((0.0, 0.0), (0.06, 0.06), (-0.06, -0.06)))
 
 
 @dataclass
@@ -155,8 +156,8 @@ class ReconstructorConfig:
     overlap : with two or more torch threads, mesh the object in a second thread while the
         hand is fitted (the same meshes and fit; ``timings["object_mesh_wait"]`` is how long
         the fit then waited for it)
-    crop_ensemble : encode the image in the :data:`CROP_ENSEMBLE` crops (15 scales and
-        centres around the mean crop, within training's crop jitter) and decode the mean of
+    crop_ensemble : encode the image in the 15 :data:`CROP_ENSEMBLE` crops (5 scales times
+        3 centres around the mean crop, within training's crop jitter) and decode the mean of
         their latents; off: the mean crop alone. The joint head is linear in the latent, so
         this averages its joints over the crops
     """
