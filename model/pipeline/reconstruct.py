@@ -361,6 +361,18 @@ class Reconstructor:
         t = time.perf_counter()
         return self._object_mesh(lf), time.perf_counter() - t
 
+    def _fit(self, latent: torch.Tensor, hand_v: NDArray[np.float64], parts: NDArray,
+             seed: int, timings: dict[str, float]) -> FittedHand:
+        """The hand model fitted to the field's hand mesh (vertices (V, 3) metres, part
+        labels (V,)) and, with ``config.joint_head``, to the latent's (1, D) joint head;
+        adds ``timings["fit"]``."""
+        t = time.perf_counter()
+        keypoints = self.predicted_joints(latent) if self.config.joint_head else None
+        out = fit_hand_model(self.hand, [hand_v], [parts], self.config.fit, seed=seed,
+                             keypoints=None if keypoints is None else keypoints[None])
+        timings["fit"] = time.perf_counter() - t
+        return self._fitted_hand(out.params, out.vertices, out.joints, float(out.fit_error_m[0]))
+
     def _fitted_hand(self, params: Any, vertices: torch.Tensor, joints: torch.Tensor,
                      fit_error_m: float) -> FittedHand:
         """A :class:`FittedHand` from hand parameters (1, ·), vertices (1, V, 3) and joints
@@ -469,23 +481,14 @@ class Reconstructor:
             # many small ops that one thread runs as fast as several, so it keeps one of this
             # call's torch threads and the meshing gets the others (never more CPUs in all
             # than torch.get_num_threads()).
+            meshing = None
             if fitting and cfg.overlap and threads >= 2:
                 torch.set_num_threads(1)
                 meshing = pool.submit(self._timed_object_mesh, lf, threads - 1)
             else:
-                meshing = None
                 obj_mesh, timings["object_mesh"] = self._timed_object_mesh(lf, threads)
             try:
-                fitted: FittedHand | None = None
-                if fitting:
-                    t = time.perf_counter()
-                    keypoints = self.predicted_joints(latent) if cfg.joint_head else None
-                    out = fit_hand_model(self.hand, [hand_v], [parts], cfg.fit, seed=seed,
-                                         keypoints=None if keypoints is None
-                                         else keypoints[None])
-                    timings["fit"] = time.perf_counter() - t
-                    fitted = self._fitted_hand(out.params, out.vertices, out.joints,
-                                               float(out.fit_error_m[0]))
+                fitted = self._fit(latent, hand_v, parts, seed, timings) if fitting else None
             finally:
                 if meshing is not None:
                     t = time.perf_counter()
