@@ -112,6 +112,22 @@ def test_partial_shard_range_writes_no_manifest_until_complete(tmp_path: Path) -
     assert manifest and (out / "manifest.json").exists()
 
 
+def test_split_option_builds_only_that_splits_shards(tmp_path: Path) -> None:
+    from training.data.build import load_plan
+
+    out = tmp_path / "ds"
+    built: list[str] = []
+    assert build_dataset(out, MICRO, seed=6, splits=("test",),
+                         progress=lambda side: built.append(side["name"])) == {}
+    plan = load_plan(out)
+    assert built and sorted(built) == sorted(n for n in plan.shards if n.startswith("test-"))
+    assert all(shard_done(out, n) == n.startswith("test-") for n in plan.shards)
+    with pytest.raises(ValueError, match="unknown split"):
+        build_dataset(out, MICRO, seed=6, splits=("tset",))
+    # The rest of the build completes it, and the split-only shards are kept as built.
+    assert build_dataset(out, MICRO, seed=6)
+
+
 def test_import_folder_build_reports_bad_files_and_continues(tmp_path: Path) -> None:
     from training.data.novel_objects import make_novel_object
 

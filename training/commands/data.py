@@ -30,15 +30,20 @@ def build(
     seed: Annotated[int, typer.Option(help="Dataset seed.")] = 0,
     objects: Annotated[Path | None, typer.Option(
         help="Import meshes from this folder instead of the procedural objects.")] = None,
+    split: Annotated[list[str] | None, typer.Option(
+        help="Only this split's shards (repeatable: --split test --split val); default all.")] = None,
 ) -> None:
     """Build (or resume) a dataset: objects, grasps, quality filter, samples, renders."""
     from tqdm import tqdm
 
-    from training.data.build import PRESETS, build_dataset, prepare, shard_done
+    from training.data.build import PRESETS, build_dataset, prepare, select_shards, shard_done
 
     if preset not in PRESETS:
         raise typer.BadParameter(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
     part = _parse_shard(shard)
+    splits = tuple(split) if split else None
+    if splits and set(splits) - {"train", "val", "test"}:
+        raise typer.BadParameter(f"--split takes train, val or test, got {list(splits)}")
     p = PRESETS[preset]
     try:
         plan = prepare(out, p, seed, objects)
@@ -47,7 +52,7 @@ def build(
         raise typer.Exit(2) from None
     for path, reason in plan.rejected:
         typer.echo(f"rejected {path}: {reason}", err=True)
-    mine = [n for k, n in enumerate(sorted(plan.shards)) if k % part[1] == part[0]]
+    mine = select_shards(plan, part, splits)
     todo = [n for n in mine if not shard_done(out, n)]
     typer.echo(f"{len(plan.objects)} objects, {len(plan.shards)} shards; this run builds "
                f"{len(todo)} (skipping {len(mine) - len(todo)} complete)")
@@ -63,7 +68,7 @@ def build(
         bar.update(1)
 
     manifest = build_dataset(out, p, seed=seed, workers=workers, shard=part, progress=progress,
-                             objects=objects)
+                             objects=objects, splits=splits)
     bar.close()
     elapsed = time.perf_counter() - start
     typer.echo(f"built {grasps} grasps in {elapsed:.0f} s ({grasps / max(elapsed, 1e-9):.2f} grasps/s)")

@@ -542,6 +542,17 @@ def prepare(out: Path, preset: Preset, seed: int = 0, objects: Path | None = Non
     return plan
 
 
+def select_shards(plan: BuildPlan, shard: tuple[int, int] = (0, 1),
+                  splits: tuple[str, ...] | None = None) -> list[str]:
+    """Names of the plan's shards that ``build_dataset(shard=..., splits=...)`` builds."""
+    if splits is not None:
+        unknown = sorted(set(splits) - {"train", "val", "test"})
+        if unknown:
+            raise ValueError(f"unknown split(s) {unknown}; choose from train, val, test")
+    names = [n for k, n in enumerate(sorted(plan.shards)) if k % shard[1] == shard[0]]
+    return [n for n in names if splits is None or n.split("-", 1)[0] in splits]
+
+
 SHARDS_PER_PROCESS = 8
 """Shards a worker process builds before it is replaced by a fresh one. pybullet keeps
 memory it never frees: 2.25 MB per TinyRenderer image and 1.5 MB per stability
@@ -555,8 +566,13 @@ def build_dataset(out: Path, preset: Preset, seed: int = 0, workers: int = 1,
                   shard: tuple[int, int] = (0, 1),
                   progress: Callable[[dict], None] | None = None,
                   objects: Path | None = None,
-                  shards_per_process: int = SHARDS_PER_PROCESS) -> dict:
+                  shards_per_process: int = SHARDS_PER_PROCESS,
+                  splits: tuple[str, ...] | None = None) -> dict:
     """Build (or resume) a dataset; returns the manifest (written when all shards exist).
+
+    ``shard=(i, N)`` builds every N-th shard of the plan (sorted by name) from the i-th;
+    ``splits`` (e.g. ``("test",)``) keeps only those splits' shards, so a test split can
+    be evaluated on before the training shards exist. Neither changes what a shard holds.
 
     With ``workers > 1``, or more than ``shards_per_process`` shards to build, shards are
     built in spawned worker processes, each replaced after ``shards_per_process`` shards
@@ -564,7 +580,7 @@ def build_dataset(out: Path, preset: Preset, seed: int = 0, workers: int = 1,
     """
     out = Path(out)
     plan = prepare(out, preset, seed, objects)
-    mine = [name for k, name in enumerate(sorted(plan.shards)) if k % shard[1] == shard[0]]
+    mine = select_shards(plan, shard, splits)
     todo = [n for n in mine if not shard_done(out, n)]
     jobs = [(str(out), n, plan.shards[n]) for n in todo]
     if shards_per_process < 1:
