@@ -31,6 +31,22 @@ def _parse_sets(items: list[str]) -> dict[str, float]:
     return out
 
 
+def _with_sets(config: object, sets: dict[str, float]) -> object:
+    """A copy of a (nested) dataclass config with ``sets`` applied; a dotted key such as
+    ``frame_fit.full_steps`` sets a field of a nested config."""
+    top: dict[str, object] = {}
+    nested: dict[str, dict[str, float]] = {}
+    for key, value in sets.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            top[head] = value
+    for head, sub in nested.items():
+        top[head] = _with_sets(getattr(config, head), sub)
+    return dataclasses.replace(config, **top)  # type: ignore[type-var]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", type=Path, required=True)
@@ -43,7 +59,8 @@ def main() -> None:
                         help="RefineConfig field of the variant (repeatable)")
     parser.add_argument("--gen-set", action="append", default=[], metavar="FIELD=VALUE",
                         help="GeneratorConfig field of the variant (repeatable; e.g. "
-                             "bank_min_fingers=4); the draws then differ too")
+                             "bank_min_fingers=4, or frame_fit.full_steps=60 for a nested "
+                             "config); the draws then differ too")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", type=Path, default=None, help="JSON report")
     args = parser.parse_args()
@@ -68,13 +85,14 @@ def main() -> None:
     reference = dataclasses.replace(gen.config.refine)
     variant = dataclasses.replace(reference, **_parse_sets(args.set))
     gen_configs = {"reference": dataclasses.replace(gen.config),
-                   "variant": dataclasses.replace(gen.config, **_parse_sets(args.gen_set))}
+                   "variant": _with_sets(gen.config, _parse_sets(args.gen_set))}
     rows: dict[str, dict[str, list[float]]] = {}
     stages: dict[str, list[list[float]]] = {}
     for name, cfg in (("reference", reference), ("variant", variant)):
         gen.config = dataclasses.replace(gen_configs[name], refine=cfg)
         got = rows.setdefault(name, {k: [] for k in ("contact", "fingers", "depth", "volume",
-                                                     "simulation", "refine_s")})
+                                                     "simulation", "refine_s", "fit_mm",
+                                                     "fit_s")})
         for i, obj in enumerate(objects):
             cloud, _, _ = sample_surface(obj.vertices, obj.faces, CLOUD_POINTS, 1000 * i)
             res = gen.run(cloud, args.samples, 1000 * i, refine=True,
@@ -97,10 +115,13 @@ def main() -> None:
                     grasp.hand.vertices, faces, obj.vertices, obj.faces,
                     gravity=(0.0, 0.0, -9.8)).displacement_cm)
                 got["refine_s"].append(res.timings.get("refine", 0.0) / max(len(res.grasps), 1))
+                got["fit_mm"].append(1000.0 * grasp.hand.fit_error_m)
+                got["fit_s"].append(res.timings.get("fit", 0.0) / max(len(res.grasps), 1))
     print(f"{len(objects)} objects x {args.samples} grasps; variant: "
           f"{' '.join(args.set + args.gen_set)}")
     print(f"{'':24s} {'reference':>12s} {'variant':>12s}")
-    for key in ("contact", "fingers", "depth", "volume", "simulation", "refine_s"):
+    for key in ("contact", "fingers", "depth", "volume", "simulation", "refine_s", "fit_mm",
+                "fit_s"):
         a, b = (float(np.mean(rows[n][key])) for n in ("reference", "variant"))
         print(f"{key:24s} {a:12.3f} {b:12.3f}")
     for n in ("reference", "variant"):

@@ -293,6 +293,18 @@ class GraspShardDataset(Dataset):
         }
 
 
+def dataset_object_ids(root: str | Path) -> list[str]:
+    """Object ids of a dataset, by object index: from ``manifest.json``, or from the build's
+    ``plan.json`` while the build is still running (same ids, same order), so that a split
+    built on its own (``graspfield data build --split test``) can be evaluated."""
+    root = Path(root)
+    for name in ("manifest.json", "plan.json"):
+        path = root / name
+        if path.is_file():
+            return [str(o["id"]) for o in json.loads(path.read_text())["objects"]]
+    raise FileNotFoundError(f"{root} has neither manifest.json nor plan.json")
+
+
 def manifest_info(root: str | Path) -> dict[str, Any]:
     """``hand_model`` and the sha256 of ``manifest.json`` (the dataset card hash)."""
     import hashlib

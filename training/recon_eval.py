@@ -52,6 +52,7 @@ from model.pipeline.image_io import project_points, tight_box
 from model.pipeline.reconstruct import Reconstructor
 from model.pipeline.refine import RefineConfig
 from model.pipeline.results import ReconstructionResult
+from training.dataset import dataset_object_ids
 from training.image_dataset import ImageGraspDataset, camera_root_transform
 
 COLUMNS = ("hand CD mean cm2", "hand CD median cm2", "joint error cm", "intersection volume cm3",
@@ -185,8 +186,7 @@ def evaluate_reconstruction(models: dict[str, Reconstructor], root: str | Path,
     ds = ImageGraspDataset(root, split, augment=False, max_grasps=max_grasps,
                            extra_keys=("global_orient", "hand_pose", "betas", "transl",
                                        "object_index"))
-    manifest = json.loads((root / "manifest.json").read_text())
-    object_ids = [o["id"] for o in manifest["objects"]]
+    object_ids = dataset_object_ids(root)
     hand = next(iter(models.values())).hand
     meshes: dict[str, Any] = {}
     rows: dict[str, _Row] = {}

@@ -269,11 +269,10 @@ def dataset_objects(root: str | Path, split: str = "test", max_objects: int | No
 
     ``max_objects`` picks that many evenly spaced over the split's objects (they are stored
     category by category, so the first ones would be the first categories only)."""
-    from training.dataset import evenly_spaced, read_shard, shard_paths
+    from training.dataset import dataset_object_ids, evenly_spaced, read_shard, shard_paths
 
     root = Path(root)
-    manifest = json.loads((root / "manifest.json").read_text())
-    ids = [o["id"] for o in manifest["objects"]]
+    ids = dataset_object_ids(root)
     gt: dict[int, list[dict[str, NDArray[np.float32]]]] = {}
     keys = ("global_orient", "hand_pose", "betas", "transl", "object_index")
     for path in shard_paths(root, split):

@@ -124,8 +124,15 @@ def test_split_option_builds_only_that_splits_shards(tmp_path: Path) -> None:
     assert all(shard_done(out, n) == n.startswith("test-") for n in plan.shards)
     with pytest.raises(ValueError, match="unknown split"):
         build_dataset(out, MICRO, seed=6, splits=("tset",))
+    # Before the manifest exists, the evaluations read the object ids from the plan.
+    from training.dataset import dataset_object_ids
+
+    assert not (out / "manifest.json").exists()
+    assert dataset_object_ids(out) == [o.id for o in plan.objects]
     # The rest of the build completes it, and the split-only shards are kept as built.
-    assert build_dataset(out, MICRO, seed=6)
+    manifest = build_dataset(out, MICRO, seed=6)
+    assert manifest
+    assert dataset_object_ids(out) == [o["id"] for o in manifest["objects"]]
 
 
 def test_import_folder_build_reports_bad_files_and_continues(tmp_path: Path) -> None:
