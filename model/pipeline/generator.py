@@ -119,7 +119,15 @@ class GeneratorConfig:
         steps at 1.5x the learning rates: known hands (16, from a wrist frame 8 degrees
         and 5 mm off) fit back to a mean joint error of 0.188 cm (max 0.244) against
         0.201 (0.299) with 15 + 120 at 1x; on 15 test objects of the bundled checkpoint
-        the fit error is 3.84 mm against 3.86 mm, in 62 % of the time
+        the fit error is 3.84 mm against 3.86 mm, in 62 % of the time. Session 23: 10 + 70
+        steps at 2x (the default) against 10 + 90 at 1.5x, 20 unseen procedural objects x 2
+        grasps (``scripts/ab_refine.py --gen-set frame_fit.full_steps=90 --gen-set
+        frame_fit.lr_scale=1.5``): fit error 3.73 against 3.69 mm; after refinement
+        simulation 1.94 against 1.98 cm (median 1.11 / 1.51, within this measure's noise),
+        volume 1.92 against 2.30 cm³, contact 100 % both; the fit 0.64 against 0.84 s of a
+        grasp (12 test objects, paired, AVX-512 machine in its slow state). Known hands
+        from a wrist frame 8 degrees and 5 mm off: mean joint error 0.191 against 0.184 cm
+        (max 0.271 / 0.244, 12 hands); 10 + 60 steps reached 0.282 cm max
     object_sdf_points : cloud points the refinement's object SDF is built from (a seeded
         subset of larger clouds; the dataset's and the evaluation's clouds have 3,000). Its
         normal orientation compares every pair of points, so its cost grows with the
@@ -191,7 +199,7 @@ class GeneratorConfig:
     lipschitz: float = 0.25
     fit: FitConfig = field(default_factory=FitConfig)
     frame_fit: FitConfig = field(default_factory=lambda: FitConfig(
-        num_inits=1, rigid_steps=10, full_steps=90, perturb_deg=20.0, lr_scale=1.5))
+        num_inits=1, rigid_steps=10, full_steps=70, perturb_deg=20.0, lr_scale=2.0))
     refine: RefineConfig = field(default_factory=RefineConfig)
     metrics: bool = True
     metrics_before_refine: bool = True
