@@ -54,13 +54,29 @@ from model.runtime import with_precision
 MIN_HAND_VERTICES = 50
 
 
+GENERATOR_REFINE = {"steps": 28, "lr_scale": 2.0}
+"""The Generator's refinement, over :class:`RefineConfig`'s 40 steps at 1.5x: 28 steps at 2x,
+20 unseen procedural objects x 2 grasps, the same fitted hands (``scripts/ab_refine.py --set
+steps=28 --set lr_scale=2.0``, session 23): contact 100 % both, fingers in contact 4.45
+both, simulation 1.74 against 1.79 cm (held 68 against 65 %; median 1.40 / 0.94), volume
+1.64 against 1.98 cm³, depth 0.32 against 0.31 cm; the refinement 0.35 against 0.46 s of a
+grasp (12 test objects, paired)."""
+
+
 @dataclass
 class GeneratorConfig:
     """Inference settings.
 
     Attributes
     ----------
-    resolution : grid points per axis of each meshing stage (paper: 128)
+    resolution : grid points per axis of the second meshing stage (paper: 128, which
+        ``mode="dense"`` and ``graspfield bench`` keep). 96 (session 23): 24 % fewer
+        queries (106,564 against 140,731 per hand, 4 test latents), the mesh 0.0063 cm²
+        (max 0.0071) from the dense two-stage 128³ mesh against 0.0042 at 128 (the
+        acceptance's tolerance is 0.01), and on 20 unseen procedural objects x 2 grasps
+        (``scripts/ab_refine.py --gen-set resolution=96``) fit error 3.71 against 3.73 mm,
+        after refinement simulation 2.01 against 1.94 cm (median 0.97 / 1.11; held 68 %
+        both), volume 2.05 against 1.92 cm³ (within this measure's noise)
     initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
     first_stage_resolution : grid points per axis of the adaptive first stage, which only
         finds the hand's cube (None: ``resolution``, as the paper); see ``extract_mesh``
@@ -176,7 +192,7 @@ class GeneratorConfig:
         bowl's 15,000-face cloud surface)
     """
 
-    resolution: int = 128
+    resolution: int = 96
     initial_resolution: int = 32
     first_stage_resolution: int | None = 64
     first_stage_initial_resolution: int | None = 16
@@ -200,7 +216,7 @@ class GeneratorConfig:
     fit: FitConfig = field(default_factory=FitConfig)
     frame_fit: FitConfig = field(default_factory=lambda: FitConfig(
         num_inits=1, rigid_steps=10, full_steps=70, perturb_deg=20.0, lr_scale=2.0))
-    refine: RefineConfig = field(default_factory=RefineConfig)
+    refine: RefineConfig = field(default_factory=lambda: RefineConfig(**GENERATOR_REFINE))
     metrics: bool = True
     metrics_before_refine: bool = True
     part_queries: int | None = 8000

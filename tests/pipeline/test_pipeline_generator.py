@@ -11,6 +11,7 @@ from pipeline_scenes import sphere_mesh
 
 from model.pipeline.field import LatentField, extract_hand_mesh, meshing_bounds
 from model.pipeline.generator import Generator, GeneratorConfig
+from model.pipeline.refine import RefineConfig
 from model.pipeline.results import GenerationResult, GraspMetrics
 
 torch.set_num_threads(1)
@@ -141,8 +142,11 @@ def test_hold_test_redraws_grasps_that_drop_the_object(analytic_net: torch.nn.Mo
     # gravity +z the sphere is pressed into the palm and the first attempt holds.
     results = {}
     for name, gravity in (("down", (0.0, 0.0, -9.8)), ("up", (0.0, 0.0, 9.8))):
+        # RefineConfig's own 40 steps (not GENERATOR_REFINE's 28): with those, this
+        # scene's first grasp already holds the sphere under -z, and the test checks the
+        # redraws, not the refinement.
         cfg = GeneratorConfig(bf16=False, resolution=96, hold_test=True, hold_attempts=2,
-                              hold_gravity=gravity)
+                              hold_gravity=gravity, refine=RefineConfig())
         gen = Generator(analytic_net, {"config": {"data": {"object_points": 128}}}, config=cfg)
         results[name] = gen.run(object_cloud, num_grasps=2, seed=5, refine=True,
                                 object_mesh=sphere_mesh())
@@ -153,7 +157,8 @@ def test_hold_test_redraws_grasps_that_drop_the_object(analytic_net: torch.nn.Mo
     assert all(g.hold_cm < 2.0 for g in up.grasps)
     # the request's own switch overrides the config: without the test, the first draws
     gen_off = Generator(analytic_net, {"config": {"data": {"object_points": 128}}},
-                        config=GeneratorConfig(bf16=False, resolution=96, hold_test=True))
+                        config=GeneratorConfig(bf16=False, resolution=96, hold_test=True,
+                                               refine=RefineConfig()))
     off = gen_off.generate(object_cloud, num_grasps=2, seed=5, refine=True,
                            object_mesh=sphere_mesh(), hold_test=False)
     assert [g.attempts for g in off.grasps] == [1, 1] and "hold" not in off.timings
@@ -161,7 +166,7 @@ def test_hold_test_redraws_grasps_that_drop_the_object(analytic_net: torch.nn.Mo
     # draw scored alone, and another hand exactly where a second draw did better (which
     # draw that is depends on the machine's floating point: all of them drop the sphere)
     first_cfg = GeneratorConfig(bf16=False, resolution=96, hold_test=True, hold_attempts=1,
-                                hold_gravity=(0.0, 0.0, -9.8))
+                                hold_gravity=(0.0, 0.0, -9.8), refine=RefineConfig())
     first = Generator(analytic_net, {"config": {"data": {"object_points": 128}}},
                       config=first_cfg).generate(object_cloud, num_grasps=2, seed=5,
                                                  refine=True, object_mesh=sphere_mesh())

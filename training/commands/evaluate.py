@@ -40,7 +40,9 @@ def evaluate(
     out: Annotated[Path, typer.Option(help="Where eval.json / eval.md go.")] = Path("eval"),
     simulate: Annotated[bool, typer.Option(help="pybullet stability test.")] = True,
     seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
-    resolution: Annotated[int, typer.Option(help="Meshing grid points per axis.")] = 128,
+    resolution: Annotated[int | None, typer.Option(
+        help="Meshing grid points per axis (default: the Generator's 96, the "
+             "Reconstructor's 64; the paper: 128).")] = None,
     threads: Annotated[int, typer.Option(help="torch threads.")] = 1,
     max_grasps: Annotated[int | None, typer.Option(
         help="--task reconstruct: evaluate the first N grasps of the split.")] = None,
@@ -87,8 +89,10 @@ def evaluate(
         objs = folder_objects(objects, max_objects)  # type: ignore[arg-type]
     if not objs:
         raise typer.BadParameter("no objects to evaluate")
-    gen_config = _generator_config(GeneratorConfig(resolution=resolution, sampler=sampler,
-                                                   hold_test=hold), set_ or [])
+    gen_config = GeneratorConfig(sampler=sampler, hold_test=hold)
+    if resolution is not None:
+        gen_config.resolution = resolution
+    gen_config = _generator_config(gen_config, set_ or [])
     try:
         gen = Generator.from_checkpoint(checkpoint[0] if checkpoint else default_checkpoint(),
                                         config=gen_config)
@@ -130,7 +134,7 @@ def _generator_config(config: Any, overrides: list[str]) -> Any:
 
 
 def _evaluate_reconstruction(checkpoints: list[Path], data: Path | None, split: str, out: Path,
-                             resolution: int, max_grasps: int | None, seed: int) -> None:
+                             resolution: int | None, max_grasps: int | None, seed: int) -> None:
     from model.pipeline.reconstruct import (
         Reconstructor,
         ReconstructorConfig,
@@ -151,14 +155,17 @@ def _evaluate_reconstruction(checkpoints: list[Path], data: Path | None, split: 
         raise typer.BadParameter("no reconstruction checkpoint given or bundled")
     models: dict[str, Reconstructor] = {}
     for path in checkpoints:
-        rec = Reconstructor.from_checkpoint(path, config=ReconstructorConfig(resolution=resolution))
+        config = ReconstructorConfig()
+        if resolution is not None:
+            config.resolution = resolution
+        rec = Reconstructor.from_checkpoint(path, config=config)
         label = variant_label(rec.metadata.get("config") or {})
         models[label if label not in models else f"{label} [{path.stem}]"] = rec
     report = evaluate_reconstruction(models, data, split, max_grasps=max_grasps, seed=seed,
                                      progress=typer.echo)
     report["checkpoints"] = {label: {"path": str(rec.checkpoint_path), **rec.info}
                              for label, rec in models.items()}
-    report["resolution"] = resolution
+    report["resolution"] = next(iter(models.values())).config.resolution
     json_path, md_path = save_reconstruction_report(report, out)
     typer.echo(markdown_tables(report))
     typer.echo(f"wrote {json_path} and {md_path}")

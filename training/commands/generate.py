@@ -112,7 +112,8 @@ def generate(
     seed: Annotated[int, typer.Option(help="Grasp k uses seed + k.")] = 0,
     refine: Annotated[bool, typer.Option(help="Refine against the object.")] = True,
     units: Annotated[str, typer.Option(help="Units of the input file (m, cm, mm).")] = "m",
-    resolution: Annotated[int, typer.Option(help="Meshing grid points per axis.")] = 128,
+    resolution: Annotated[int | None, typer.Option(
+        help="Meshing grid points per axis (default: the Generator's 96; the paper: 128).")] = None,
     threads: Annotated[int, typer.Option(help="torch threads.")] = 1,
     sampler: Annotated[str, typer.Option(
         help="auto (the checkpoint's grasp bank if it has one), bank or gaussian.")] = "auto",
@@ -129,8 +130,10 @@ def generate(
     torch.set_num_threads(threads)
     path = checkpoint or default_checkpoint()
     try:
-        gen = Generator.from_checkpoint(path, config=GeneratorConfig(
-            resolution=resolution, sampler=sampler, hold_test=hold))
+        config = GeneratorConfig(sampler=sampler, hold_test=hold)
+        if resolution is not None:
+            config.resolution = resolution
+        gen = Generator.from_checkpoint(path, config=config)
     except ValueError as exc:  # unknown sampler, or "bank" without one
         raise typer.BadParameter(f"{path}: {exc}") from exc
     points, object_mesh = load_object(object_file, units, seed)
