@@ -69,8 +69,9 @@ class GeneratorConfig:
 
     Attributes
     ----------
-    resolution : grid points per axis of the second meshing stage (paper: 128, which
-        ``mode="dense"`` and ``graspfield bench`` keep). 96 (session 23): 24 % fewer
+    resolution : grid points per axis of the second meshing stage (and of the first when
+        ``first_stage_resolution`` is None; paper: 128, which ``graspfield bench`` keeps;
+        ``mode="dense"`` uses this value for both grids). 96 (session 23): 24 % fewer
         queries (106,564 against 140,731 per hand, 4 test latents), the mesh 0.0063 cm²
         (max 0.0071) from the dense two-stage 128³ mesh against 0.0042 at 128 (the
         acceptance's tolerance is 0.01), and on 20 unseen procedural objects x 2 grasps

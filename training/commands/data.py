@@ -36,14 +36,21 @@ def build(
     """Build (or resume) a dataset: objects, grasps, quality filter, samples, renders."""
     from tqdm import tqdm
 
-    from training.data.build import PRESETS, build_dataset, prepare, select_shards, shard_done
+    from training.data.build import (
+        PRESETS,
+        SPLITS,
+        build_dataset,
+        prepare,
+        select_shards,
+        shard_done,
+    )
 
     if preset not in PRESETS:
         raise typer.BadParameter(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
     part = _parse_shard(shard)
     splits = tuple(split) if split else None
-    if splits and set(splits) - {"train", "val", "test"}:
-        raise typer.BadParameter(f"--split takes train, val or test, got {list(splits)}")
+    if splits and set(splits) - set(SPLITS):
+        raise typer.BadParameter(f"--split takes {', '.join(SPLITS)}, got {list(splits)}")
     p = PRESETS[preset]
     try:
         plan = prepare(out, p, seed, objects)

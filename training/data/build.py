@@ -542,13 +542,18 @@ def prepare(out: Path, preset: Preset, seed: int = 0, objects: Path | None = Non
     return plan
 
 
+SPLITS = ("train", "val", "test")
+"""The splits of every plan; a shard's name starts with its split (``test-00003``)."""
+
+
 def select_shards(plan: BuildPlan, shard: tuple[int, int] = (0, 1),
                   splits: tuple[str, ...] | None = None) -> list[str]:
-    """Names of the plan's shards that ``build_dataset(shard=..., splits=...)`` builds."""
+    """Names of the plan's shards that ``build_dataset(shard=..., splits=...)`` builds;
+    ``ValueError`` on a split not in :data:`SPLITS`."""
     if splits is not None:
-        unknown = sorted(set(splits) - {"train", "val", "test"})
+        unknown = sorted(set(splits) - set(SPLITS))
         if unknown:
-            raise ValueError(f"unknown split(s) {unknown}; choose from train, val, test")
+            raise ValueError(f"unknown split(s) {unknown}; choose from {', '.join(SPLITS)}")
     names = [n for k, n in enumerate(sorted(plan.shards)) if k % shard[1] == shard[0]]
     return [n for n in names if splits is None or n.split("-", 1)[0] in splits]
 
