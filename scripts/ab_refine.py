@@ -31,22 +31,6 @@ def _parse_sets(items: list[str]) -> dict[str, float]:
     return out
 
 
-def _with_sets(config: object, sets: dict[str, float]) -> object:
-    """A copy of a (nested) dataclass config with ``sets`` applied; a dotted key such as
-    ``frame_fit.full_steps`` sets a field of a nested config."""
-    top: dict[str, object] = {}
-    nested: dict[str, dict[str, float]] = {}
-    for key, value in sets.items():
-        head, _, rest = key.partition(".")
-        if rest:
-            nested.setdefault(head, {})[rest] = value
-        else:
-            top[head] = value
-    for head, sub in nested.items():
-        top[head] = _with_sets(getattr(config, head), sub)
-    return dataclasses.replace(config, **top)  # type: ignore[type-var]
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", type=Path, required=True)
@@ -59,7 +43,7 @@ def main() -> None:
                         help="RefineConfig field of the variant (repeatable)")
     parser.add_argument("--gen-set", action="append", default=[], metavar="FIELD=VALUE",
                         help="GeneratorConfig field of the variant (repeatable; e.g. "
-                             "bank_min_fingers=4, or frame_fit.full_steps=60 for a nested "
+                             "bank_min_fingers=4, or frame_fit.full_steps=90 for a nested "
                              "config); the draws then differ too")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", type=Path, default=None, help="JSON report")
@@ -72,6 +56,7 @@ def main() -> None:
     from model.metrics.simulation import simulation_displacement_cm
     from model.pipeline.evaluation import CLOUD_POINTS, EvalObject
     from model.pipeline.generator import Generator
+    from training.commands.evaluate import _generator_config
     from training.data.objects import CATEGORIES, make_object, object_seeds
 
     cats = args.categories.split(",") if args.categories else list(CATEGORIES)
@@ -85,7 +70,7 @@ def main() -> None:
     reference = dataclasses.replace(gen.config.refine)
     variant = dataclasses.replace(reference, **_parse_sets(args.set))
     gen_configs = {"reference": dataclasses.replace(gen.config),
-                   "variant": _with_sets(gen.config, _parse_sets(args.gen_set))}
+                   "variant": _generator_config(gen.config, args.gen_set)}
     rows: dict[str, dict[str, list[float]]] = {}
     stages: dict[str, list[list[float]]] = {}
     for name, cfg in (("reference", reference), ("variant", variant)):

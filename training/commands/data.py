@@ -38,8 +38,8 @@ def build(
 
     from training.data.build import (
         PRESETS,
-        SPLITS,
         build_dataset,
+        check_splits,
         prepare,
         select_shards,
         shard_done,
@@ -49,8 +49,10 @@ def build(
         raise typer.BadParameter(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
     part = _parse_shard(shard)
     splits = tuple(split) if split else None
-    if splits and set(splits) - set(SPLITS):
-        raise typer.BadParameter(f"--split takes {', '.join(SPLITS)}, got {list(splits)}")
+    try:
+        check_splits(splits)  # before prepare() creates the folder
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     p = PRESETS[preset]
     try:
         plan = prepare(out, p, seed, objects)

@@ -546,14 +546,18 @@ SPLITS = ("train", "val", "test")
 """The splits of every plan; a shard's name starts with its split (``test-00003``)."""
 
 
+def check_splits(splits: tuple[str, ...] | None) -> None:
+    """``ValueError`` unless every name in ``splits`` (None: all) is one of :data:`SPLITS`."""
+    unknown = sorted(set(splits or ()) - set(SPLITS))
+    if unknown:
+        raise ValueError(f"unknown split(s) {unknown}; choose from {', '.join(SPLITS)}")
+
+
 def select_shards(plan: BuildPlan, shard: tuple[int, int] = (0, 1),
                   splits: tuple[str, ...] | None = None) -> list[str]:
     """Names of the plan's shards that ``build_dataset(shard=..., splits=...)`` builds;
     ``ValueError`` on a split not in :data:`SPLITS`."""
-    if splits is not None:
-        unknown = sorted(set(splits) - set(SPLITS))
-        if unknown:
-            raise ValueError(f"unknown split(s) {unknown}; choose from {', '.join(SPLITS)}")
+    check_splits(splits)
     names = [n for k, n in enumerate(sorted(plan.shards)) if k % shard[1] == shard[0]]
     return [n for n in names if splits is None or n.split("-", 1)[0] in splits]
 
