@@ -182,7 +182,35 @@ class PartTargets:
             # A part counts for a grasp when it has targets and the model has vertices there.
             mask &= vmask.any(1)[None, :, None]
             self._packed = (vidx, vmask, pts, mask)
+            # Each part's own block of the layout: (targets, model vertices).
+            self._widths = [(part_pts.shape[1], max(1, len(index)))
+                            for part_pts, index in zip(self.points, self.vertex_index,
+                                                       strict=True)]
         return self._packed
+
+    def _match(self, pts: torch.Tensor, model_pts: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Nearest model vertex of each target (B, 6, N) and nearest target of each model
+        vertex (B, 6, V), as indices into the padded layout of :meth:`packed`.
+
+        One distance matrix per part over that part's own block only: the palm holds most
+        targets, so one padded (B, 6, N, V) matrix was mostly padding (a reconstruction's
+        fit: 4-5x the distances, a third of its time). A padding entry repeats its part's
+        first entry and gets that entry's match, as it did in the padded matrix.
+        """
+        batch = pts.shape[0]
+        to_model = torch.zeros(batch, NUM_PARTS, pts.shape[2], dtype=torch.long)
+        to_target = torch.zeros(batch, NUM_PARTS, model_pts.shape[2], dtype=torch.long)
+        for p, (n_p, v_p) in enumerate(self._widths):
+            dist = torch.cdist(pts[:, p, :n_p], model_pts[:, p, :v_p])  # (B, n_p, v_p)
+            # ``min(...).indices`` is ~3x faster than ``argmin`` here on CPU.
+            near_model = dist.min(dim=2).indices
+            near_target = dist.min(dim=1).indices
+            to_model[:, p, :n_p] = near_model
+            to_model[:, p, n_p:] = near_model[:, :1]
+            to_target[:, p, :v_p] = near_target
+            to_target[:, p, v_p:] = near_target[:, :1]
+        return to_model, to_target
 
     def chamfer(self, vertices: torch.Tensor, refresh: bool = True
                 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -202,16 +230,11 @@ class PartTargets:
         batch = vertices.shape[0]
         model_pts = vertices[:, vidx.reshape(-1)].reshape(batch, NUM_PARTS, -1, 3)
         if refresh or not hasattr(self, "_matches"):
-            # Nearest neighbours without autograd (the distance matrix is the cost), then
-            # differentiable distances of the matched pairs only: the gradient of a min
-            # is the gradient of its argmin term, so this is exact and ~20x faster.
-            # The padding repeats real entries (see packed), so no masking is needed, and
-            # ``min(...).indices`` is ~3x faster than ``argmin`` here on CPU.
+            # Nearest neighbours without autograd (the distance matrices are the cost),
+            # then differentiable distances of the matched pairs only: the gradient of a
+            # min is the gradient of its argmin term, so this is exact and ~20x faster.
             with torch.no_grad():
-                dist = torch.cdist(pts, model_pts)  # (B, 6, N, V)
-                to_model = dist.min(dim=3).indices  # (B, 6, N)
-                to_target = dist.min(dim=2).indices  # (B, 6, V)
-            self._matches = (to_model, to_target)
+                self._matches = self._match(pts, model_pts.detach())
         to_model, to_target = self._matches
         m = mask.to(vertices.dtype)
         vm = vmask.to(vertices.dtype)[None]

@@ -12,7 +12,7 @@ from model.geometry.sdf import SDFGrid
 from model.hand import load_hand_model
 from model.pipeline.energy import HandParameters
 from model.pipeline.evaluation import grasp_metrics
-from model.pipeline.fitting import FitConfig, fit_hand, kabsch, keypoint_frames
+from model.pipeline.fitting import FitConfig, PartTargets, fit_hand, kabsch, keypoint_frames
 from model.pipeline.refine import orient_normals, push_out, refine_hands, snap_to_contact
 
 torch.set_num_threads(1)
@@ -45,6 +45,33 @@ def _known_hands(hand, seed: int, g: int = 3):  # type: ignore[no-untyped-def]
         points.append(p)
         parts.append(hand.face_parts[faces])
     return truth, orient, points, parts
+
+
+def test_per_part_matches_equal_one_padded_distance_matrix() -> None:
+    """The fit's nearest-neighbour matches, one matrix per part, are those of the padded
+    (B, 6, N, V) matrix they replaced, padding entries included."""
+    hand = load_hand_model()
+    rng = np.random.default_rng(3)
+    # Two grasps with very uneven parts (one part empty in the second grasp).
+    counts = [[120, 9, 30, 4, 15, 2], [40, 0, 22, 60, 5, 11]]
+    points, parts = [], []
+    for grasp in counts:
+        parts.append(np.repeat(np.arange(6), grasp))
+        points.append(rng.normal(scale=0.05, size=(sum(grasp), 3)))
+    targets = PartTargets(points, parts, np.asarray(hand.vertex_parts), max_part_vertices=50)
+    vidx, _, pts, _ = targets.packed()
+    vertices = torch.randn(2, hand.num_vertices, 3) * 0.05
+    model_pts = vertices[:, vidx.reshape(-1)].reshape(2, 6, -1, 3)
+    dist = torch.cdist(pts, model_pts)
+    to_model, to_target = targets._match(pts, model_pts)
+    expected_model = dist.min(dim=3).indices
+    expected_target = dist.min(dim=2).indices
+    # Compare the matched points (ties between repeated entries may pick either index).
+    gather = torch.gather
+    assert torch.equal(gather(model_pts, 2, to_model[..., None].expand(-1, -1, -1, 3)),
+                       gather(model_pts, 2, expected_model[..., None].expand(-1, -1, -1, 3)))
+    assert torch.equal(gather(pts, 2, to_target[..., None].expand(-1, -1, -1, 3)),
+                       gather(pts, 2, expected_target[..., None].expand(-1, -1, -1, 3)))
 
 
 def test_fit_round_trip_joint_error_below_3mm() -> None:
