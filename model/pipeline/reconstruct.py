@@ -103,6 +103,18 @@ CROP_ENSEMBLE: tuple[tuple[float, tuple[float, float]], ...] = tuple(
 
 
 @dataclass
+class _ObjectStage:
+    """What :meth:`Reconstructor._object_stage` computed: the object mesh (metres), its
+    seconds, and optionally the refinement's object SDF with its seconds."""
+
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    seconds: float
+    refine_sdf: CloudSDF | None = None
+    refine_sdf_seconds: float = 0.0
+
+
+@dataclass
 class ReconstructorConfig:
     """Inference settings.
 
@@ -122,7 +134,10 @@ class ReconstructorConfig:
     bf16 : bfloat16 for the decoder's hidden layers; None (the default): where the hardware
         computes it natively, float32 elsewhere (:func:`model.runtime.resolve_bf16`)
     chunk_size : points per decoder call
-    lipschitz : assumed gradient bound of the SDFs for adaptive meshing
+    lipschitz : assumed gradient bound of the SDFs for adaptive meshing. 0.25 (session 24)
+        gave the very meshes of 1.0 (same vertices and faces, hand and object, 24 test
+        images of gf-recon-v1) with 45 % fewer hand and 47 % fewer object queries (hand
+        ~72k against ~132k, object ~71k against ~134k); 0.125 also gave the same meshes
     crop_scale : crop side / larger side of the hand+object box (training's mean)
     object_radius_m : the object SDF is read as "outside" farther than this from the hand
         root (``max(sdf - level, |x| - r)``) and meshed in that cube: training queries lie in the
@@ -153,9 +168,10 @@ class ReconstructorConfig:
     refine_points : object-surface samples the refinement reads (its signed distance grid
         and its snap to contact)
     metrics : compute contact / penetration metrics
-    overlap : with two or more torch threads, mesh the object in a second thread while the
-        hand is fitted (the same meshes and fit; ``timings["object_mesh_wait"]`` is how long
-        the fit then waited for it)
+    overlap : with two or more torch threads, mesh the object and build the refinement's
+        object SDF of it in a second thread while the hand is fitted (the same meshes, fit
+        and refinement; ``timings["object_mesh_wait"]`` is how long the fit then waited for
+        them, ``timings["refine_sdf"]`` that SDF's seconds)
     crop_ensemble : encode the image in the 15 :data:`CROP_ENSEMBLE` crops (5 scales times
         3 centres around the mean crop, within training's crop jitter) and decode the mean of
         their latents; off: the mean crop alone. The joint head is linear in the latent, so
@@ -168,7 +184,7 @@ class ReconstructorConfig:
     mode: str = "adaptive"
     bf16: bool | None = None
     chunk_size: int = 4096
-    lipschitz: float = 1.0
+    lipschitz: float = 0.25
     crop_scale: float = DEFAULT_CROP_SCALE
     object_radius_m: float | None = 0.25
     hand_level_m: float = RECON_HAND_LEVEL_M
@@ -355,12 +371,6 @@ class Reconstructor:
 
         return self._extract(bounded, self._object_half_gf())
 
-    def _timed_object_mesh(self, lf: LatentField, threads: int) -> tuple[Any, float]:
-        """(object mesh, seconds) on ``threads`` torch threads (this thread's setting)."""
-        torch.set_num_threads(threads)
-        t = time.perf_counter()
-        return self._object_mesh(lf), time.perf_counter() - t
-
     def _fit(self, latent: torch.Tensor, hand_v: NDArray[np.float64], parts: NDArray,
              seed: int, timings: dict[str, float]) -> FittedHand:
         """The hand model fitted to the field's hand mesh (vertices (V, 3) metres, part
@@ -383,21 +393,45 @@ class Reconstructor:
                           joints=joints[0].detach().numpy().astype(np.float64),
                           fit_error_m=fit_error_m)
 
-    def _refine(self, fitted: FittedHand, obj_v: NDArray[np.float64], obj_f: NDArray[np.int64],
-                seed: int, config: RefineConfig | None = None) -> FittedHand:
-        """The fitted hand refined against the object mesh (metres, the result's frame) with
-        ``config`` (None: ``self.config.refine_config``)."""
+    def _refine_sdf(self, obj_v: NDArray[np.float64], obj_f: NDArray[np.int64], seed: int
+                    ) -> CloudSDF:
+        """The refinement's object SDF: ``config.refine_points`` seeded samples of the object
+        mesh (metres, the result's frame) and their normals, on a distance grid."""
         from model.geometry.sampling import sample_surface
+
+        points, normals, _ = sample_surface(obj_v, obj_f, self.config.refine_points, seed)
+        return CloudSDF(points, normals)
+
+    def _refine(self, fitted: FittedHand, object_sdf: CloudSDF,
+                config: RefineConfig | None = None) -> FittedHand:
+        """The fitted hand refined against ``object_sdf`` (:meth:`_refine_sdf`) with
+        ``config`` (None: ``self.config.refine_config``)."""
         from model.pipeline.energy import HandParameters
 
         params = HandParameters(**fitted.params.to_tensors())
-        points, normals, _ = sample_surface(obj_v, obj_f, self.config.refine_points, seed)
-        refined = refine_hands(self.hand, params, CloudSDF(points, normals),
+        refined = refine_hands(self.hand, params, object_sdf,
                                config or self.config.refine_config)[0]
         with torch.no_grad():
             o = self.hand(refined.global_orient, refined.hand_pose, refined.betas,
                           refined.transl)
         return self._fitted_hand(refined, o.vertices, o.joints, fitted.fit_error_m)
+
+    def _object_stage(self, lf: LatentField, threads: int, refine_seed: int | None
+                      ) -> _ObjectStage:
+        """Stage 3's object half on ``threads`` torch threads (this thread's setting): the
+        object mesh, then the refinement's object SDF of it (seeded by ``refine_seed``;
+        None: not built), so that a second thread does both while the hand is fitted."""
+        torch.set_num_threads(threads)
+        t = time.perf_counter()
+        mesh = self._object_mesh(lf)
+        out = _ObjectStage(vertices=(mesh.vertices / GF_SCALE).astype(np.float64),
+                           faces=np.asarray(mesh.faces, dtype=np.int64),
+                           seconds=time.perf_counter() - t)
+        if refine_seed is not None and len(out.faces):
+            t = time.perf_counter()
+            out.refine_sdf = self._refine_sdf(out.vertices, out.faces, refine_seed)
+            out.refine_sdf_seconds = time.perf_counter() - t
+        return out
 
     def refine_result(self, result: ReconstructionResult, seed: int = 0,
                       config: RefineConfig | None = None) -> ReconstructionResult:
@@ -414,7 +448,8 @@ class Reconstructor:
             return result
         t = time.perf_counter()
         timings = dict(result.timings)
-        hand = self._refine(result.hand, result.object_vertices, result.object_faces, seed,
+        hand = self._refine(result.hand,
+                            self._refine_sdf(result.object_vertices, result.object_faces, seed),
                             config)
         timings["refine"] = extra = time.perf_counter() - t
         fitted_metrics = None
@@ -475,32 +510,39 @@ class Reconstructor:
         parts = vertex_parts(lf, hand_mesh.vertices)
         timings["hand_mesh"] = time.perf_counter() - t
         fitting = fit_hand and len(hand_v) >= MIN_HAND_VERTICES
+        refining = fitting and (cfg.refine if refine is None else refine)
         threads = torch.get_num_threads()
         with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-            # The object is meshed in a second thread while the hand is fitted: the fit is
-            # many small ops that one thread runs as fast as several, so it keeps one of this
-            # call's torch threads and the meshing gets the others (never more CPUs in all
-            # than torch.get_num_threads()).
-            meshing = None
+            # The object half of stage 3 (its mesh, then the refinement's SDF of it) runs
+            # in a second thread while the hand is fitted: the fit is many small ops that
+            # one thread runs as fast as several, so it keeps one of this call's torch
+            # threads and the object gets the others (never more CPUs in all than
+            # torch.get_num_threads()). The metrics stay in this thread: in the second
+            # one their Python-heavy work held the GIL and slowed the fit more than it saved
+            # (session 24, 8 test images x 2 rounds: 2.52 against 2.46 s).
+            staged = None
             if fitting and cfg.overlap and threads >= 2:
                 torch.set_num_threads(1)
-                meshing = pool.submit(self._timed_object_mesh, lf, threads - 1)
+                staged = pool.submit(self._object_stage, lf, threads - 1,
+                                     seed if refining else None)
             else:
-                obj_mesh, timings["object_mesh"] = self._timed_object_mesh(lf, threads)
+                obj = self._object_stage(lf, threads, seed if refining else None)
             try:
                 fitted = self._fit(latent, hand_v, parts, seed, timings) if fitting else None
             finally:
-                if meshing is not None:
+                if staged is not None:
                     t = time.perf_counter()
-                    obj_mesh, timings["object_mesh"] = meshing.result()
+                    obj = staged.result()
                     timings["object_mesh_wait"] = time.perf_counter() - t
                     torch.set_num_threads(threads)
-        obj_v = (obj_mesh.vertices / GF_SCALE).astype(np.float64)
-        obj_f = np.asarray(obj_mesh.faces, dtype=np.int64)
+        timings["object_mesh"] = obj.seconds
+        obj_v, obj_f = obj.vertices, obj.faces
+        if obj.refine_sdf is not None:
+            timings["refine_sdf"] = obj.refine_sdf_seconds
 
-        if fitted is not None and (cfg.refine if refine is None else refine) and len(obj_f):
+        if fitted is not None and obj.refine_sdf is not None:
             t = time.perf_counter()
-            fitted = self._refine(fitted, obj_v, obj_f, seed)
+            fitted = self._refine(fitted, obj.refine_sdf)
             timings["refine"] = time.perf_counter() - t
 
         metrics = fitted_metrics = None
