@@ -60,15 +60,30 @@ def _opt_str(value: Any) -> str | None:
     return None if value is None else str(value)
 
 
-def grasp_out(index: int, grasp: Grasp, units: str) -> GraspOut:
-    """One grasp in ``units`` (vertices, joints, ``transl``, fit error)."""
-    hand = grasp.hand
+def _fitted_out(hand: Any, units: str) -> FittedHandOut:
+    """A fitted hand (:class:`~model.pipeline.results.FittedHand`, metres) in ``units``."""
     params = hand.params
     joints = from_metres(np.asarray(hand.joints, dtype=np.float64), units)
     fit_error = float(from_metres(float(hand.fit_error_m), units))
-    # The mesh models are built without validation (``model_construct``): their arrays come
-    # from the pipeline, not from a client, and validating ~40k-vertex nested lists cost
-    # more than the rest of the response.
+    return FittedHandOut.model_construct(
+        global_orient=np.asarray(params.global_orient, dtype=float).ravel().tolist(),
+        hand_pose=np.asarray(params.hand_pose, dtype=float).ravel().tolist(),
+        betas=np.asarray(params.betas, dtype=float).ravel().tolist(),
+        transl=np.asarray(_length(params.transl, units), dtype=float).ravel().tolist(),
+        vertices=_vertices(hand.vertices, units),
+        faces=np.asarray(hand.faces, dtype=np.int64).tolist(),
+        joints=[Joint(name=name, position=position.tolist())
+                for name, position in zip(KEYPOINT_NAMES, joints, strict=True)],
+        fit_error=fit_error if np.isfinite(fit_error) else None)
+
+
+# The mesh models of both responses are built without validation (``model_construct``):
+# their arrays come from the pipeline, not from a client, and validating the nested lists
+# cost more than the rest of the response (a reconstruction's two ~11k-vertex meshes:
+# ~0.3 s, session 24).
+
+def grasp_out(index: int, grasp: Grasp, units: str) -> GraspOut:
+    """One grasp in ``units`` (vertices, joints, ``transl``, fit error)."""
     return GraspOut(
         index=index,
         seed=int(grasp.seed),
@@ -76,16 +91,7 @@ def grasp_out(index: int, grasp: Grasp, units: str) -> GraspOut:
             vertices=_vertices(grasp.gf_hand_vertices, units),
             faces=np.asarray(grasp.gf_hand_faces, dtype=np.int64).tolist(),
             part_labels=np.asarray(grasp.gf_hand_parts, dtype=np.int64).tolist()),
-        hand=FittedHandOut.model_construct(
-            global_orient=np.asarray(params.global_orient, dtype=float).ravel().tolist(),
-            hand_pose=np.asarray(params.hand_pose, dtype=float).ravel().tolist(),
-            betas=np.asarray(params.betas, dtype=float).ravel().tolist(),
-            transl=np.asarray(_length(params.transl, units), dtype=float).ravel().tolist(),
-            vertices=_vertices(hand.vertices, units),
-            faces=np.asarray(hand.faces, dtype=np.int64).tolist(),
-            joints=[Joint(name=name, position=position.tolist())
-                    for name, position in zip(KEYPOINT_NAMES, joints, strict=True)],
-            fit_error=fit_error if np.isfinite(fit_error) else None),
+        hand=_fitted_out(grasp.hand, units),
         metrics=_metrics(grasp.metrics),
         metrics_before_refine=_metrics(grasp.metrics_before_refine),
         hold_cm=getattr(grasp, "hold_cm", None),
@@ -160,21 +166,6 @@ def grasp_glb(response: GraspResponse, obj: ObjectInput, used_points_m: np.ndarr
     return buffer.getvalue()
 
 
-def _fitted_out(hand: Any, units: str) -> FittedHandOut:
-    params = hand.params
-    joints = from_metres(np.asarray(hand.joints, dtype=np.float64), units)
-    fit_error = float(from_metres(float(hand.fit_error_m), units))
-    return FittedHandOut(
-        global_orient=np.asarray(params.global_orient, dtype=float).tolist(),
-        hand_pose=np.asarray(params.hand_pose, dtype=float).ravel().tolist(),
-        betas=np.asarray(params.betas, dtype=float).ravel().tolist(),
-        transl=_length(params.transl, units), vertices=_length(hand.vertices, units),
-        faces=np.asarray(hand.faces, dtype=np.int64).tolist(),
-        joints=[Joint(name=name, position=position.tolist())
-                for name, position in zip(KEYPOINT_NAMES, joints, strict=True)],
-        fit_error=fit_error if np.isfinite(fit_error) else None)
-
-
 def reconstruct_response(result: ReconstructionResult, info: dict[str, Any], units: str,
                          image: ImageInput, known_object: bool,
                          timings: dict[str, float]) -> ReconstructResponse:
@@ -184,11 +175,13 @@ def reconstruct_response(result: ReconstructionResult, info: dict[str, Any], uni
         image=ImageOut(width=int(image.rgb.shape[1]), height=int(image.rgb.shape[0]),
                        format=image.format, mode=image.mode,
                        crop_box=[float(v) for v in result.crop_box]),
-        gf_hand=GFHandMesh(vertices=_length(result.hand_vertices, units),
-                           faces=np.asarray(result.hand_faces, dtype=np.int64).tolist(),
-                           part_labels=np.asarray(result.hand_parts, dtype=np.int64).tolist()),
-        object=Mesh(vertices=_length(result.object_vertices, units),
-                    faces=np.asarray(result.object_faces, dtype=np.int64).tolist()),
+        gf_hand=GFHandMesh.model_construct(
+            vertices=_vertices(result.hand_vertices, units),
+            faces=np.asarray(result.hand_faces, dtype=np.int64).tolist(),
+            part_labels=np.asarray(result.hand_parts, dtype=np.int64).tolist()),
+        object=Mesh.model_construct(
+            vertices=_vertices(result.object_vertices, units),
+            faces=np.asarray(result.object_faces, dtype=np.int64).tolist()),
         hand=None if result.hand is None else _fitted_out(result.hand, units),
         metrics=_metrics(result.metrics), fitted_metrics=_metrics(result.fitted_metrics),
         known_object=known_object, timings_s=timings)
