@@ -77,7 +77,15 @@ class GeneratorConfig:
         acceptance's tolerance is 0.01), and on 20 unseen procedural objects x 2 grasps
         (``scripts/ab_refine.py --gen-set resolution=96``) fit error 3.71 against 3.73 mm,
         after refinement simulation 2.01 against 1.94 cm (median 0.97 / 1.11; held 68 %
-        both), volume 2.05 against 1.92 cm³ (within this measure's noise)
+        both), volume 2.05 against 1.92 cm³ (within this measure's noise). 64 (session 24,
+        the Reconstructor's): 44 % fewer queries than 96 (60.7k against 108.9k, 3 test
+        latents), the mesh 0.011 cm² (max 0.013) from the dense two-stage 128³ mesh against
+        0.006 at 96 (~10.7k vertices against ~24.4k); on the same 40 unseen grasps fit error
+        3.73 against 3.71 mm, after refinement simulation 2.05 against 2.26 cm (median 1.24
+        / 1.35; held 65 / 70 %), depth 0.36 against 0.34 cm, volume 1.90 against 2.14 cm³;
+        one grasp 0.84x the time (16 test objects x 2 rounds, paired, decode + mesh 0.53
+        against 0.94 s). 80 gave 0.98x. ``graspfield generate --resolution 128`` gives the
+        finer GF mesh
     initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
     first_stage_resolution : grid points per axis of the adaptive first stage, which only
         finds the hand's cube (None: ``resolution``, as the paper); see ``extract_mesh``
@@ -193,7 +201,7 @@ class GeneratorConfig:
         bowl's 15,000-face cloud surface)
     """
 
-    resolution: int = 96
+    resolution: int = 64
     initial_resolution: int = 32
     first_stage_resolution: int | None = 64
     first_stage_initial_resolution: int | None = 16
