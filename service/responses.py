@@ -79,8 +79,8 @@ def _fitted_out(hand: Any, units: str) -> FittedHandOut:
 
 # The mesh models of both responses are built without validation (``model_construct``):
 # their arrays come from the pipeline, not from a client, and validating the nested lists
-# cost more than the rest of the response (a reconstruction's two ~11k-vertex meshes:
-# ~0.3 s, session 24).
+# cost more than the rest of the response (a reconstruction's, two ~11k-vertex meshes and
+# the fitted hand, built and serialised: 0.23 s validated, 0.09 s not; session 24).
 
 def grasp_out(index: int, grasp: Grasp, units: str) -> GraspOut:
     """One grasp in ``units`` (vertices, joints, ``transl``, fit error)."""
