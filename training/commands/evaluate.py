@@ -41,8 +41,8 @@ def evaluate(
     simulate: Annotated[bool, typer.Option(help="pybullet stability test.")] = True,
     seed: Annotated[int, typer.Option(help="Base seed.")] = 0,
     resolution: Annotated[int | None, typer.Option(
-        help="Meshing grid points per axis (default: the Generator's 96, the "
-             "Reconstructor's 64; the paper: 128).")] = None,
+        help="Meshing grid points per axis (default: each pipeline's own, "
+             "GeneratorConfig.resolution / ReconstructorConfig.resolution; the paper: 128).")] = None,
     threads: Annotated[int, typer.Option(help="torch threads.")] = 1,
     max_grasps: Annotated[int | None, typer.Option(
         help="--task reconstruct: evaluate the first N grasps of the split.")] = None,

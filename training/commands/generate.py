@@ -113,7 +113,8 @@ def generate(
     refine: Annotated[bool, typer.Option(help="Refine against the object.")] = True,
     units: Annotated[str, typer.Option(help="Units of the input file (m, cm, mm).")] = "m",
     resolution: Annotated[int | None, typer.Option(
-        help="Meshing grid points per axis (default: the Generator's 96; the paper: 128).")] = None,
+        help="Meshing grid points per axis (default: GeneratorConfig.resolution; "
+             "the paper: 128).")] = None,
     threads: Annotated[int, typer.Option(help="torch threads.")] = 1,
     sampler: Annotated[str, typer.Option(
         help="auto (the checkpoint's grasp bank if it has one), bank or gaussian.")] = "auto",
