@@ -14,16 +14,18 @@ grasp took 14-17 s against 66-75 s (one thread, next to a dataset build). Hence 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import os
 import platform
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
 import torch
 
-__all__ = ["cpu_flags", "native_bf16", "resolve_bf16", "with_precision"]
+__all__ = ["cpu_flags", "native_bf16", "resolve_bf16", "torch_threads", "with_precision"]
 
 _Config = TypeVar("_Config")
 
@@ -89,3 +91,25 @@ def with_precision(config: _Config, net: torch.nn.Module) -> _Config:
     param: Any = next(iter(net.parameters()), None)
     device = param.device if param is not None else torch.device("cpu")
     return dataclasses.replace(config, bf16=resolve_bf16(None, device))  # type: ignore[type-var]
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int | None) -> Iterator[None]:
+    """Run the block on at most ``threads`` torch intra-op threads, then restore the
+    calling thread's setting (``torch.set_num_threads`` is per calling thread; the service's
+    workers each set their own). None, or a count at or above the current one: unchanged.
+
+    For loops of many small ops (the hand fit and the refinement: a 778-vertex hand per
+    step), where a second thread adds synchronisation and no throughput.
+    """
+    if threads is None or threads >= torch.get_num_threads():
+        yield
+        return
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1 or None, got {threads}")
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -45,6 +45,9 @@ def main() -> None:
                         help="GeneratorConfig field of the variant (repeatable; e.g. "
                              "bank_min_fingers=4, or frame_fit.full_steps=90 for a nested "
                              "config); the draws then differ too")
+    parser.add_argument("--no-refine", action="store_true",
+                        help="measure the fitted hands unrefined (the GF column); then only "
+                             "--gen-set makes the variant differ")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", type=Path, default=None, help="JSON report")
     args = parser.parse_args()
@@ -80,14 +83,15 @@ def main() -> None:
                                                      "fit_s")})
         for i, obj in enumerate(objects):
             cloud, _, _ = sample_surface(obj.vertices, obj.faces, CLOUD_POINTS, 1000 * i)
-            res = gen.run(cloud, args.samples, 1000 * i, refine=True,
+            res = gen.run(cloud, args.samples, 1000 * i, refine=not args.no_refine,
                           object_mesh=(obj.vertices, obj.faces)).result
             for grasp in res.grasps:
                 if name == "reference":  # where contacts are made or lost, per finger
                     gf = contact_report(grasp.gf_hand_vertices, grasp.gf_hand_faces,
                                         grasp.gf_hand_parts, obj.vertices, obj.faces)
+                    fit = grasp.metrics_before_refine or grasp.metrics  # None unrefined
                     for stage, per_finger in (("GF mesh", gf.per_part),
-                                              ("fit", grasp.metrics_before_refine.per_finger),
+                                              ("fit", fit.per_finger),
                                               ("refined", grasp.metrics.per_finger)):
                         stages.setdefault(stage, []).append([float(per_finger[p])
                                                              for p in PART_NAMES])

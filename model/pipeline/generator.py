@@ -49,7 +49,7 @@ from model.pipeline.field import (
 from model.pipeline.fitting import FitConfig, fit_hand
 from model.pipeline.refine import CloudSDF, RefineConfig, estimate_normals, orient_normals, refine_hands
 from model.pipeline.results import FittedHand, GenerationResult, Grasp, HandParams
-from model.runtime import with_precision
+from model.runtime import torch_threads, with_precision
 
 MIN_HAND_VERTICES = 50
 
@@ -130,6 +130,13 @@ class GeneratorConfig:
         Val split (30 objects x 5, GF column, same seeds; support rule on): without this
         screen simulation 2.04 cm, volume 2.65 cm³; at 5 mm 2.32 cm, 2.31 cm³; at 10 mm
         2.18 cm, 2.39 cm³ (``runs/eval14/val_*``)
+    loop_threads, loop_threads_batch : torch threads for the hand fit and the refinement
+        when at most ``loop_threads_batch`` grasps are fitted together (None: the caller's
+        setting). Their steps are many small ops, where a second thread adds
+        synchronisation and no throughput: one grasp on 2 cores, 12 test objects, same
+        outputs bit for bit: fit 0.51 -> 0.40 s, refinement 0.30 -> 0.21 s, the grasp
+        1.46 -> 1.26 s. From 4 grasps together the second thread pays in the refinement
+        (8 grasps: 0.48 s on two threads, 0.63 s on one)
     bf16 : bfloat16 for the decoder; None (the default): where the hardware computes it
         natively, float32 elsewhere (:func:`model.runtime.resolve_bf16`; emulated bfloat16
         made a grasp 4-5x slower on an AVX2-only CPU)
@@ -217,6 +224,8 @@ class GeneratorConfig:
     bank_support_m: float = 0.006
     bank_whole_depth: bool = True
     bank_whole_max_depth_m: float = 0.01
+    loop_threads: int | None = 1
+    loop_threads_batch: int = 2
     palm_reach_m: float = 0.05
     frame_max_depth_m: float = 0.01
     bf16: bool | None = None
@@ -844,15 +853,20 @@ class Generator:
         # only (measured: fitted vertices within 1 mm of the grasp fitted alone).
         # Hand-frame fields know the wrist frame: start there, with fewer restarts.
         framed = all(d.frame is not None for d in decoded)
-        fits = fit_hand(self.hand, [d.vertices_m for d in decoded], [d.parts for d in decoded],
-                        self.config.frame_fit if framed else self.config.fit,
-                        seed=[d.seed for d in decoded],
-                        frames=[d.frame for d in decoded] if framed else None)
+        loop_threads = (self.config.loop_threads
+                        if len(decoded) <= self.config.loop_threads_batch else None)
+        with torch_threads(loop_threads):
+            fits = fit_hand(self.hand, [d.vertices_m for d in decoded], [d.parts for d in decoded],
+                            self.config.frame_fit if framed else self.config.fit,
+                            seed=[d.seed for d in decoded],
+                            frames=[d.frame for d in decoded] if framed else None)
         _add(timings, "fit", time.perf_counter() - t)
         params, vertices, joints = fits.params, fits.vertices, fits.joints
         if refine:
             t = time.perf_counter()
-            params = refine_hands(self.hand, fits.params, cloud_sdf(), self.config.refine)[0]
+            sdf = cloud_sdf()  # its normals query the network: the caller's threads
+            with torch_threads(loop_threads):
+                params = refine_hands(self.hand, fits.params, sdf, self.config.refine)[0]
             with torch.no_grad():
                 hand_out = self.hand(params.global_orient, params.hand_pose, params.betas,
                                      params.transl)

@@ -80,6 +80,27 @@ def test_same_seed_same_grasp(analytic_generator: Generator, object_cloud: np.nd
     assert np.array_equal(again.grasps[0].hand.vertices, alone.grasps[0].hand.vertices)
 
 
+def test_loop_threads_leave_the_grasp_and_the_callers_threads_alone(
+        analytic_generator: Generator, object_cloud: np.ndarray) -> None:
+    """The fit and refinement on one torch thread (``loop_threads``, default 1) give the
+    grasp of the caller's two threads, and the caller's setting is restored."""
+    import dataclasses
+
+    cfg = analytic_generator.config
+    torch.set_num_threads(2)
+    try:
+        hands = []
+        for loop_threads in (None, 1):
+            analytic_generator.config = dataclasses.replace(cfg, loop_threads=loop_threads)
+            res = analytic_generator.generate(object_cloud, num_grasps=1, seed=6, refine=True)
+            assert torch.get_num_threads() == 2
+            hands.append(res.grasps[0].hand.vertices)
+    finally:
+        analytic_generator.config = cfg
+        torch.set_num_threads(1)
+    assert np.abs(hands[0] - hands[1]).max() < 1e-5
+
+
 def test_adaptive_mesh_matches_dense_with_fewer_queries(analytic_net, object_cloud) -> None:
     """Adaptive vs the paper's dense two-stage grid on the same field (64 points/axis)."""
     from model.metrics.reconstruction import chamfer_distance_cm2

@@ -65,3 +65,24 @@ def test_configs_default_to_detection_and_keep_the_callers_object(
         assert cfg.bf16 is None and gen.config.resolution == 64
     monkeypatch.setenv("GF_BF16", "1")
     assert Generator(analytic_net, meta, config=GeneratorConfig(bf16=False)).config.bf16 is False
+
+
+def test_torch_threads_lowers_the_count_for_the_block_and_restores_it() -> None:
+    from model.runtime import torch_threads
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with torch_threads(1):
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+        with pytest.raises(RuntimeError, match="inside"), torch_threads(1):
+            raise RuntimeError("inside")
+        assert torch.get_num_threads() == 2  # restored on an exception too
+        for unchanged in (None, 2, 3):  # never raised above the caller's setting
+            with torch_threads(unchanged):
+                assert torch.get_num_threads() == 2
+        with pytest.raises(ValueError, match=">= 1"), torch_threads(0):
+            pass
+    finally:
+        torch.set_num_threads(before)
