@@ -486,9 +486,12 @@ def extract_hand_mesh(field: LatentField, bounds: tuple[NDArray[np.float64], NDA
                       mode: Literal["adaptive", "dense"] = "adaptive", resolution: int = 128,
                       initial_resolution: int = 32, lipschitz: float = 1.0,
                       first_stage_resolution: int | None = None,
-                      first_stage_initial_resolution: int | None = None) -> MeshResult:
-    """The hand surface of one latent (GF frame); see :func:`extract_mesh`."""
+                      first_stage_initial_resolution: int | None = None,
+                      level: float = 0.0) -> MeshResult:
+    """The hand surface of one latent (GF frame): the ``level`` set (GF units) of its hand
+    SDF; see :func:`extract_mesh`."""
     return extract_mesh(field.sdf("hand_sdf"), bounds, mode=mode, resolution=resolution,
+                        level=level,
                         initial_resolution=initial_resolution, chunk_size=field.chunk_size,
                         lipschitz=lipschitz, first_stage_resolution=first_stage_resolution,
                         first_stage_initial_resolution=first_stage_initial_resolution)

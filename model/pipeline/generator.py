@@ -135,8 +135,9 @@ class GeneratorConfig:
         setting). Their steps are many small ops, where a second thread adds
         synchronisation and no throughput: one grasp on 2 cores, 12 test objects, same
         outputs bit for bit: fit 0.51 -> 0.40 s, refinement 0.30 -> 0.21 s, the grasp
-        1.46 -> 1.26 s. From 4 grasps together the second thread pays in the refinement
-        (8 grasps: 0.48 s on two threads, 0.63 s on one)
+        1.46 -> 1.26 s (16 objects in the host's fast state: 1.35 -> 1.28 s). From 4
+        grasps together the second thread pays in the refinement (8 grasps: 0.48 s on two
+        threads, 0.63 s on one)
     bf16 : bfloat16 for the decoder; None (the default): where the hardware computes it
         natively, float32 elsewhere (:func:`model.runtime.resolve_bf16`; emulated bfloat16
         made a grasp 4-5x slower on an AVX2-only CPU)
@@ -145,6 +146,12 @@ class GeneratorConfig:
         the very mesh of 1.0 (same vertices, same Chamfer to the dense mesh) on six test
         objects of the bundled checkpoint with 30 % fewer queries (the field is tanh-clamped,
         its gradient is well under 1 away from the surface)
+    hand_level_m : the hand is meshed where its SDF equals this (metres; positive: outside
+        the zero level set, as ``ReconstructorConfig.hand_level_m``). 0 (the default): at +1
+        mm, 20 unseen procedural objects x 2 grasps unrefined (``scripts/ab_refine.py
+        --no-refine --gen-set hand_level_m=0.001``), the fitted hands touched with 4.4
+        fingers against 3.5 but sank 0.78 against 0.54 cm (volume 5.2 against 2.3 cm³),
+        simulation 2.59 against 2.36 cm
     fit, refine : stage settings; ``frame_fit`` replaces ``fit`` for hand-frame fields,
         whose latent gives the wrist frame to start from (one start: mean fit error
         4.26 mm against 4.23 mm with two, in 77 % of the time, six test objects). 10 + 90
@@ -231,6 +238,7 @@ class GeneratorConfig:
     bf16: bool | None = None
     chunk_size: int = 4096
     lipschitz: float = 0.25
+    hand_level_m: float = 0.0
     fit: FitConfig = field(default_factory=FitConfig)
     frame_fit: FitConfig = field(default_factory=lambda: FitConfig(
         num_inits=1, rigid_steps=10, full_steps=70, perturb_deg=20.0, lr_scale=2.0))
@@ -618,7 +626,8 @@ class Generator:
                                  initial_resolution=cfg.initial_resolution,
                                  lipschitz=cfg.lipschitz,
                                  first_stage_resolution=cfg.first_stage_resolution,
-                                 first_stage_initial_resolution=cfg.first_stage_initial_resolution)
+                                 first_stage_initial_resolution=cfg.first_stage_initial_resolution,
+                                 level=float(cfg.hand_level_m) * GF_SCALE)
         parts = vertex_parts(lf, mesh.vertices, cfg.part_queries)
         gf_frame = latent_hand_frame(self.net, latent)
         frame = None if gf_frame is None else (gf_frame[0].double().numpy(),

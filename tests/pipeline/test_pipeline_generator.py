@@ -9,6 +9,7 @@ import pytest
 import torch
 from pipeline_scenes import sphere_mesh
 
+from model.geometry.frames import GF_SCALE
 from model.pipeline.field import LatentField, extract_hand_mesh, meshing_bounds
 from model.pipeline.generator import Generator, GeneratorConfig
 from model.pipeline.refine import RefineConfig
@@ -119,6 +120,27 @@ def test_adaptive_mesh_matches_dense_with_fewer_queries(analytic_net, object_clo
     boxed = extract_hand_mesh(box_f, meshing_bounds(centred * 3.0), "adaptive", 64)
     assert chamfer_distance_cm2(dense.vertices / 3.0, boxed.vertices / 3.0) < 0.05
     assert boxed.num_queries < 1.2 * ours.num_queries
+
+
+def test_hand_level_meshes_the_hand_sdfs_level_set(analytic_generator: Generator) -> None:
+    """``GeneratorConfig.hand_level_m``: the decoded hand lies where the hand SDF equals
+    it (metres), outside the zero level set."""
+    import dataclasses
+
+    net, cfg = analytic_generator.net, analytic_generator.config
+    latent = net.sample_latent(torch.zeros(1, 4), 1, 0)
+    bounds = (np.full(3, -1.0), np.full(3, 1.0))
+    sdf_m = {}
+    try:
+        for level in (0.0, 0.004):
+            analytic_generator.config = dataclasses.replace(cfg, hand_level_m=level)
+            d = analytic_generator.decode_grasp(latent[0], bounds, seed=0)
+            lf = LatentField(net, latent[0], bf16=False)
+            sdf_m[level] = lf.evaluate(d.vertices_m * GF_SCALE).hand_sdf / GF_SCALE
+    finally:
+        analytic_generator.config = cfg
+    assert abs(float(np.median(sdf_m[0.0]))) < 5e-4
+    assert abs(float(np.median(sdf_m[0.004])) - 0.004) < 5e-4
 
 
 def test_from_checkpoint_info(tiny_checkpoint: Path) -> None:
