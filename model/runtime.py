@@ -95,18 +95,23 @@ def with_precision(config: _Config, net: torch.nn.Module) -> _Config:
 
 @contextlib.contextmanager
 def torch_threads(threads: int | None) -> Iterator[None]:
-    """Run the block on at most ``threads`` torch intra-op threads, then restore the
-    calling thread's setting (``torch.set_num_threads`` is per calling thread; the service's
-    workers each set their own). None, or a count at or above the current one: unchanged.
+    """Run the block on at most ``threads`` torch intra-op threads, then restore the count
+    it found. None, or a count at or above the current one: unchanged.
 
     For loops of many small ops (the hand fit and the refinement: a 778-vertex hand per
     step), where a second thread adds synchronisation and no throughput.
+    ``torch.set_num_threads`` is process-wide (a worker thread's call changes the main
+    thread's count too; measured with this torch), so where several service workers run
+    more than one torch thread each (``GF_WORKERS`` > 1 on a larger machine), one worker's
+    block lowers the others' count meanwhile: their speed, not their results. A block
+    that finds the count already at or below ``threads`` changes nothing, so the count
+    always returns to what the first block found.
     """
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be >= 1 or None, got {threads}")
     if threads is None or threads >= torch.get_num_threads():
         yield
         return
-    if threads < 1:
-        raise ValueError(f"threads must be >= 1 or None, got {threads}")
     before = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
