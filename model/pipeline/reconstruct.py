@@ -418,7 +418,7 @@ class Reconstructor:
 
     def _object_stage(self, lf: LatentField, threads: int, refine_seed: int | None
                       ) -> _ObjectStage:
-        """Stage 3's object half on ``threads`` torch threads (this thread's setting): the
+        """Stage 3's object half on ``threads`` torch threads (a process-wide setting): the
         object mesh, then the refinement's object SDF of it (seeded by ``refine_seed``;
         None: not built), so that a second thread does both while the hand is fitted."""
         torch.set_num_threads(threads)
@@ -516,8 +516,10 @@ class Reconstructor:
             # The object half of stage 3 (its mesh, then the refinement's SDF of it) runs
             # in a second thread while the hand is fitted: the fit is many small ops that
             # one thread runs as fast as several, so it keeps one of this call's torch
-            # threads and the object gets the others (never more CPUs in all than
-            # torch.get_num_threads()). The metrics stay in this thread: in the second
+            # threads and the object gets the others. torch.set_num_threads is
+            # process-wide, though: on 2 threads (this machine) both halves run on one, as
+            # meant; with more, the object thread's count applies to the fit too (not
+            # measured on such a machine). The metrics stay in this thread: in the second
             # one their Python-heavy work held the GIL and slowed the fit more than it saved
             # (session 24, 8 test images x 2 rounds: 2.52 against 2.46 s).
             staged = None
