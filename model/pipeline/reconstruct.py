@@ -514,18 +514,19 @@ class Reconstructor:
         threads = torch.get_num_threads()
         with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
             # The object half of stage 3 (its mesh, then the refinement's SDF of it) runs
-            # in a second thread while the hand is fitted: the fit is many small ops that
-            # one thread runs as fast as several, so it keeps one of this call's torch
-            # threads and the object gets the others. torch.set_num_threads is
-            # process-wide, though: on 2 threads (this machine) both halves run on one, as
-            # meant; with more, the object thread's count applies to the fit too (not
-            # measured on such a machine). The metrics stay in this thread: in the second
-            # one their Python-heavy work held the GIL and slowed the fit more than it saved
-            # (session 24, 8 test images x 2 rounds: 2.52 against 2.46 s).
+            # in a second thread while the hand is fitted. torch.set_num_threads is
+            # process-wide (one count for both threads), so each half gets half of this
+            # call's torch threads: never more CPUs in all than torch.get_num_threads().
+            # On 2 threads (this machine) that is one each, as measured; the fit, many
+            # small ops, runs on one as fast as on several. The metrics stay in this
+            # thread: in the second one their Python-heavy work held the GIL and slowed
+            # the fit more than it saved (session 24, 8 test images x 2 rounds: 2.52
+            # against 2.46 s).
             staged = None
             if fitting and cfg.overlap and threads >= 2:
-                torch.set_num_threads(1)
-                staged = pool.submit(self._object_stage, lf, threads - 1,
+                half = threads // 2
+                torch.set_num_threads(half)
+                staged = pool.submit(self._object_stage, lf, half,
                                      seed if refining else None)
             else:
                 obj = self._object_stage(lf, threads, seed if refining else None)

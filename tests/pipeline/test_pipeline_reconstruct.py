@@ -327,27 +327,38 @@ def test_object_mesh_reads_the_shared_first_stage_from_the_memo(
     np.testing.assert_array_equal(res.hand_vertices, again.hand_vertices)
 
 
-def test_overlapped_object_meshing_gives_the_same_result(tiny_checkpoint: Path) -> None:
-    """With two torch threads the object is meshed in a second thread during the fit: the
-    same meshes and fitted hand as one after the other, and the caller's thread count is
-    restored."""
+def test_overlapped_object_meshing_gives_the_same_result(
+        tiny_checkpoint: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With two or more torch threads the object is meshed in a second thread during the
+    fit, each half on half the threads (the count is process-wide): the same meshes and
+    fitted hand as one after the other, and the caller's thread count is restored."""
     import dataclasses
 
     import torch
 
     image = sphere_scene_image()
     before = torch.get_num_threads()
-    torch.set_num_threads(2)
+    stage = Reconstructor._object_stage
+    seen: list[tuple[int, int]] = []  # (threads asked, the process-wide count then)
+
+    def recording(self: Reconstructor, lf: object, threads: int, seed: int | None):
+        seen.append((threads, torch.get_num_threads()))
+        return stage(self, lf, threads, seed)
+
+    monkeypatch.setattr(Reconstructor, "_object_stage", recording)
     try:
         results = {}
-        for overlap in (False, True):
+        for threads, overlap in ((2, False), (2, True), (4, True)):
+            torch.set_num_threads(threads)
             cfg = dataclasses.replace(FAST, overlap=overlap)
-            results[overlap] = Reconstructor.from_checkpoint(tiny_checkpoint, config=cfg) \
-                .reconstruct(image, fit_hand=True, seed=5)
-            assert torch.get_num_threads() == 2
+            results[threads, overlap] = Reconstructor.from_checkpoint(
+                tiny_checkpoint, config=cfg).reconstruct(image, fit_hand=True, seed=5)
+            assert torch.get_num_threads() == threads
     finally:
         torch.set_num_threads(before)
-    serial, overlapped = results[False], results[True]
+    assert seen == [(2, 2), (1, 1), (2, 2)]
+    serial, overlapped = results[2, False], results[2, True]
+    np.testing.assert_array_equal(results[4, True].object_vertices, serial.object_vertices)
     assert "object_mesh_wait" in overlapped.timings
     assert "object_mesh_wait" not in serial.timings
     np.testing.assert_array_equal(serial.object_vertices, overlapped.object_vertices)
