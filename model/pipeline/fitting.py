@@ -182,10 +182,6 @@ class PartTargets:
             # A part counts for a grasp when it has targets and the model has vertices there.
             mask &= vmask.any(1)[None, :, None]
             self._packed = (vidx, vmask, pts, mask)
-            # Each part's own block of the layout: (targets, model vertices).
-            self._widths = [(part_pts.shape[1], max(1, len(index)))
-                            for part_pts, index in zip(self.points, self.vertex_index,
-                                                       strict=True)]
         return self._packed
 
     def _match(self, pts: torch.Tensor, model_pts: torch.Tensor
@@ -201,7 +197,9 @@ class PartTargets:
         batch = pts.shape[0]
         to_model = torch.zeros(batch, NUM_PARTS, pts.shape[2], dtype=torch.long)
         to_target = torch.zeros(batch, NUM_PARTS, model_pts.shape[2], dtype=torch.long)
-        for p, (n_p, v_p) in enumerate(self._widths):
+        for p, (part_pts, index) in enumerate(zip(self.points, self.vertex_index,
+                                                  strict=True)):
+            n_p, v_p = part_pts.shape[1], max(1, len(index))  # the part's own block
             dist = torch.cdist(pts[:, p, :n_p], model_pts[:, p, :v_p])  # (B, n_p, v_p)
             # ``min(...).indices`` is ~3x faster than ``argmin`` here on CPU.
             near_model = dist.min(dim=2).indices

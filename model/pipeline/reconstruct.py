@@ -55,7 +55,7 @@ from model.pipeline.image_io import (
 )
 from model.pipeline.refine import CloudSDF, RefineConfig, refine_hands
 from model.pipeline.results import FittedHand, HandParams, ReconstructionResult
-from model.runtime import with_precision
+from model.runtime import torch_threads, with_precision
 
 TASK = "hand_object_reconstruction"
 HAND_BOX_M = 0.25
@@ -416,12 +416,10 @@ class Reconstructor:
                           refined.transl)
         return self._fitted_hand(refined, o.vertices, o.joints, fitted.fit_error_m)
 
-    def _object_stage(self, lf: LatentField, threads: int, refine_seed: int | None
-                      ) -> _ObjectStage:
-        """Stage 3's object half on ``threads`` torch threads (a process-wide setting): the
-        object mesh, then the refinement's object SDF of it (seeded by ``refine_seed``;
-        None: not built), so that a second thread does both while the hand is fitted."""
-        torch.set_num_threads(threads)
+    def _object_stage(self, lf: LatentField, refine_seed: int | None) -> _ObjectStage:
+        """Stage 3's object half: the object mesh, then the refinement's object SDF of it
+        (seeded by ``refine_seed``; None: not built), so that a second thread does both
+        while the hand is fitted."""
         t = time.perf_counter()
         mesh = self._object_mesh(lf)
         out = _ObjectStage(vertices=(mesh.vertices / GF_SCALE).astype(np.float64),
@@ -512,7 +510,9 @@ class Reconstructor:
         fitting = fit_hand and len(hand_v) >= MIN_HAND_VERTICES
         refining = fitting and (cfg.refine if refine is None else refine)
         threads = torch.get_num_threads()
-        with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        overlap = fitting and cfg.overlap and threads >= 2
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool, \
+                torch_threads(threads // 2 if overlap else None):
             # The object half of stage 3 (its mesh, then the refinement's SDF of it) runs
             # in a second thread while the hand is fitted. torch.set_num_threads is
             # process-wide (one count for both threads), so each half gets half of this
@@ -523,13 +523,10 @@ class Reconstructor:
             # the fit more than it saved (session 24, 8 test images x 2 rounds: 2.52
             # against 2.46 s).
             staged = None
-            if fitting and cfg.overlap and threads >= 2:
-                half = threads // 2
-                torch.set_num_threads(half)
-                staged = pool.submit(self._object_stage, lf, half,
-                                     seed if refining else None)
+            if overlap:
+                staged = pool.submit(self._object_stage, lf, seed if refining else None)
             else:
-                obj = self._object_stage(lf, threads, seed if refining else None)
+                obj = self._object_stage(lf, seed if refining else None)
             try:
                 fitted = self._fit(latent, hand_v, parts, seed, timings) if fitting else None
             finally:
@@ -537,7 +534,6 @@ class Reconstructor:
                     t = time.perf_counter()
                     obj = staged.result()
                     timings["object_mesh_wait"] = time.perf_counter() - t
-                    torch.set_num_threads(threads)
         timings["object_mesh"] = obj.seconds
         obj_v, obj_f = obj.vertices, obj.faces
         if obj.refine_sdf is not None:

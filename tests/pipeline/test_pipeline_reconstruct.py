@@ -339,11 +339,11 @@ def test_overlapped_object_meshing_gives_the_same_result(
     image = sphere_scene_image()
     before = torch.get_num_threads()
     stage = Reconstructor._object_stage
-    seen: list[tuple[int, int]] = []  # (threads asked, the process-wide count then)
+    seen: list[int] = []  # the process-wide count the object half runs on
 
-    def recording(self: Reconstructor, lf: object, threads: int, seed: int | None):
-        seen.append((threads, torch.get_num_threads()))
-        return stage(self, lf, threads, seed)
+    def recording(self: Reconstructor, lf: object, seed: int | None):
+        seen.append(torch.get_num_threads())
+        return stage(self, lf, seed)
 
     monkeypatch.setattr(Reconstructor, "_object_stage", recording)
     try:
@@ -356,7 +356,7 @@ def test_overlapped_object_meshing_gives_the_same_result(
             assert torch.get_num_threads() == threads
     finally:
         torch.set_num_threads(before)
-    assert seen == [(2, 2), (1, 1), (2, 2)]
+    assert seen == [2, 1, 2]
     serial, overlapped = results[2, False], results[2, True]
     np.testing.assert_array_equal(results[4, True].object_vertices, serial.object_vertices)
     assert "object_mesh_wait" in overlapped.timings
