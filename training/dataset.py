@@ -171,7 +171,7 @@ class GraspShardDataset(Dataset):
     ``global_orient`` (3,) axis-angle, ``hand_pose`` (45,), ``betas`` (10,),
     ``transl`` (3,) **metres**; with ``with_frame`` ``hand_rotation`` (3, 3) (global
     orientation as a matrix), ``wrist`` (3,) (wrist joint, GF units) and ``joints`` (21, 3)
-    (all hand joints, MANO order then the fingertips, GF units), rotated with the
+    (all hand joints, OpenPose order as stored, GF units), rotated with the
     scene; and ``index`` () int64.
     """
 

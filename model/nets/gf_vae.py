@@ -213,9 +213,9 @@ class GraspingFieldVAE(nn.Module):
             The hand's root frame; required by hand-frame fields (the hand points are
             encoded in it), ignored otherwise.
         joints : (B, 21, 3) float, GF frame, optional
-            The hand's 21 keypoints (MANO order, then the fingertips); required iff
-            :attr:`reads_skeleton`, ignored otherwise. Moved into the hand frame like the
-            points.
+            The hand's 21 keypoints (OpenPose order, as the dataset's ``hand_joints``);
+            required iff :attr:`reads_skeleton`, ignored otherwise. Moved into the hand
+            frame like the points.
 
         Returns
         -------

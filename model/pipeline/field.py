@@ -250,6 +250,25 @@ def latent_hand_frame(net: torch.nn.Module, latent: torch.Tensor
     return rot[0].float(), wrist[0].float()
 
 
+
+def latent_hand_joints(net: torch.nn.Module, latent: torch.Tensor) -> torch.Tensor | None:
+    """The 21 hand keypoints a hand-frame field's joint head regresses from a latent (D,):
+    (21, 3) GF units in the GF (object-centric) frame, OpenPose order (the dataset's
+    ``hand_joints`` order), float32, no grad; None for fields without a frame or a joint
+    head (``model.decoder.part_joints``).
+
+    The head predicts the keypoints in the latent's wrist frame; they are moved out of it
+    with that frame (``x_gf = R x_local + p``, :func:`latent_hand_frame`)."""
+    frame = latent_hand_frame(net, latent)
+    decoder = getattr(net, "decoder", None)
+    branch = getattr(decoder, "branch", None) or getattr(decoder, "hand", None)
+    if frame is None or getattr(branch, "joint_head", None) is None:
+        return None
+    with torch.no_grad():
+        local = branch.predict_joints(latent.reshape(1, -1).float())[0].float()
+    rot, wrist = frame
+    return local @ rot.T + wrist
+
 def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
                   ) -> Callable[..., dict[str, torch.Tensor]] | None:
     """A per-latent evaluator for the project's decoders, or None for other networks."""

@@ -43,6 +43,7 @@ from model.pipeline.field import (
     extract_hand_mesh,
     hand_frame_bounds,
     latent_hand_frame,
+    latent_hand_joints,
     meshing_bounds,
     vertex_parts,
 )
@@ -152,6 +153,21 @@ class GeneratorConfig:
         --no-refine --gen-set hand_level_m=0.001``), the fitted hands touched with 4.4
         fingers against 3.5 but sank 0.78 against 0.54 cm (volume 5.2 against 2.3 cm³),
         simulation 2.59 against 2.36 cm
+    joint_head : for fields with a joint head (``model.decoder.part_joints``), also fit the
+        hand to the 21 keypoints the head regresses from the latent
+        (:func:`~model.pipeline.field.latent_hand_joints`), weighed by the fit's
+        ``keypoint_weight`` (``frame_fit``: 4). The field's mesh alone leaves the fingers
+        loose: its thin fingertips are partly missing (true hand to mesh 5-8 mm on the
+        thumb and little finger), and the Chamfer fit then bends those fingers, so the
+        fitted hand lay 7.4 mm (mean vertex distance) from the true hand that the latent
+        encodes, though the mesh lay within 1.8 mm of it. Session 26, bundled v1.7,
+        posterior means of 30 training grasps with their own objects
+        (``/work/data/s26/fidelity.py``): 7.5 -> 3.1 mm, simulation 2.77 -> 1.17 cm (the
+        true hands 0.99), fingers in contact 2.9 -> 4.2; keypoint weight 1: 3.6 mm, 16:
+        3.0 mm. The GF column's bank draws on 8 test objects x 5 (true-mesh simulation,
+        ``scripts/gf_column_stages.py``): the fitted hand 7.3 -> 3.1 mm from the bank hand
+        it was drawn from, simulation 2.79 -> 2.41 cm (the bank hands 2.30), depth 0.51
+        -> 0.39 cm, fingers 3.1 -> 4.0; no cost in time
     fit, refine : stage settings; ``frame_fit`` replaces ``fit`` for hand-frame fields,
         whose latent gives the wrist frame to start from (one start: mean fit error
         4.26 mm against 4.23 mm with two, in 77 % of the time, six test objects). 10 + 90
@@ -240,8 +256,10 @@ class GeneratorConfig:
     lipschitz: float = 0.25
     hand_level_m: float = 0.0
     fit: FitConfig = field(default_factory=FitConfig)
+    joint_head: bool = True
     frame_fit: FitConfig = field(default_factory=lambda: FitConfig(
-        num_inits=1, rigid_steps=10, full_steps=70, perturb_deg=20.0, lr_scale=2.0))
+        num_inits=1, rigid_steps=10, full_steps=70, perturb_deg=20.0, lr_scale=2.0,
+        keypoint_weight=4.0))
     refine: RefineConfig = field(default_factory=lambda: RefineConfig(**GENERATOR_REFINE))
     metrics: bool = True
     metrics_before_refine: bool = True
@@ -273,6 +291,7 @@ class _Decoded:
     part_queries: int  # part-head queries at the mesh vertices
     mesh_seconds: float
     frame: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # R, wrist (m)
+    joints: NDArray[np.float64] | None = None  # (21, 3) joint head, OpenPose order (m)
 
 
 class _BankCandidates(NamedTuple):
@@ -632,9 +651,11 @@ class Generator:
         gf_frame = latent_hand_frame(self.net, latent)
         frame = None if gf_frame is None else (gf_frame[0].double().numpy(),
                                                gf_frame[1].double().numpy() / GF_SCALE)
+        gf_joints = latent_hand_joints(self.net, latent) if cfg.joint_head else None
+        joints = None if gf_joints is None else gf_joints.double().numpy() / GF_SCALE
         return _Decoded(seed, (mesh.vertices / GF_SCALE).astype(np.float32), mesh.faces, parts,
                         mesh.num_queries, lf.num_queries - mesh.num_queries,
-                        float(mesh.timings["total"]), frame)
+                        float(mesh.timings["total"]), frame, joints)
 
     def object_sdf(self, centred_points: NDArray[np.float64], latent: torch.Tensor) -> CloudSDF:
         """The refinement's object SDF: cloud distances signed by the network (see refine)."""
@@ -862,13 +883,18 @@ class Generator:
         # only (measured: fitted vertices within 1 mm of the grasp fitted alone).
         # Hand-frame fields know the wrist frame: start there, with fewer restarts.
         framed = all(d.frame is not None for d in decoded)
+        # The field's joint head places the fingers the mesh alone leaves loose (see
+        # ``GeneratorConfig.joint_head``).
+        keypoints = (np.stack([d.joints for d in decoded])  # type: ignore[misc]
+                     if all(d.joints is not None for d in decoded) else None)
         loop_threads = (self.config.loop_threads
                         if len(decoded) <= self.config.loop_threads_batch else None)
         with torch_threads(loop_threads):
             fits = fit_hand(self.hand, [d.vertices_m for d in decoded], [d.parts for d in decoded],
                             self.config.frame_fit if framed else self.config.fit,
                             seed=[d.seed for d in decoded],
-                            frames=[d.frame for d in decoded] if framed else None)
+                            frames=[d.frame for d in decoded] if framed else None,
+                            keypoints=keypoints)
         _add(timings, "fit", time.perf_counter() - t)
         params, vertices, joints = fits.params, fits.vertices, fits.joints
         if refine:

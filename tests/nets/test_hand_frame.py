@@ -6,6 +6,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from model.geometry.frames import GF_SCALE
 from model.nets.decoder import HandFrameHead, frame_vector, to_hand_frame
 from model.nets.gf_vae import GraspingFieldVAE
 from model.pipeline.field import LatentField
@@ -210,3 +211,40 @@ def test_bone_distances_match_a_brute_force_segment_distance() -> None:
         seg = joints[:, i, None] + t[None, :, None] * (joints[:, j] - joints[:, i])[:, None]
         brute = torch.cdist(pts, seg).min(dim=2).values
         torch.testing.assert_close(d[..., k], brute, atol=2e-3, rtol=0)
+
+
+def test_latent_hand_joints_are_the_joint_head_moved_out_of_the_wrist_frame() -> None:
+    """``latent_hand_joints`` gives the joint head's keypoints in the GF frame: moved back
+    into the latent's wrist frame they are the decoder's ``hand_joints`` output (the frame
+    the training loss compares them in); fields without a joint head give None, and the
+    Generator hands them to the fit (``_Decoded.joints``, metres) unless told not to."""
+    from model.pipeline.field import latent_hand_frame, latent_hand_joints, meshing_bounds
+    from model.pipeline.generator import Generator, GeneratorConfig
+
+    for branches, joints in ((1, False), (1, True), (2, True)):
+        cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches,
+                                    "part_hidden": 24, "part_joints": joints}}
+        torch.manual_seed(branches)
+        net = GraspingFieldVAE.from_config(cfg).eval()
+        with torch.no_grad():
+            latent = net.sample_latent(net.encode_object(torch.randn(1, 64, 3)), 1, seed=0)[0]
+        kp = latent_hand_joints(net, latent)
+        if not joints:
+            assert kp is None
+            continue
+        assert kp is not None and kp.shape == (21, 3)
+        rot, wrist = latent_hand_frame(net, latent)
+        with torch.no_grad():
+            head = net.decode(torch.zeros(1, 1, 3), latent[None])["hand_joints"][0]
+        torch.testing.assert_close(to_hand_frame(kp[None], rot[None], wrist[None])[0], head,
+                                   atol=1e-5, rtol=0)
+        meta = {"config": {"data": {"object_points": 64}}}
+        bounds = meshing_bounds(np.full((1, 3), 0.3) * np.array([[-1], [1]]))
+        for use in (True, False):
+            gen = Generator(net, meta, config=GeneratorConfig(
+                bf16=False, joint_head=use, resolution=32, first_stage_resolution=None))
+            d = gen.decode_grasp(latent, bounds, seed=0)
+            if use:
+                np.testing.assert_allclose(d.joints, kp.double().numpy() / GF_SCALE, atol=1e-6)
+            else:
+                assert d.joints is None
