@@ -167,7 +167,9 @@ class GeneratorConfig:
         3.0 mm. The GF column's bank draws on 8 test objects x 5 (true-mesh simulation,
         ``scripts/gf_column_stages.py``): the fitted hand 7.3 -> 3.1 mm from the bank hand
         it was drawn from, simulation 2.79 -> 2.41 cm (the bank hands 2.30), depth 0.51
-        -> 0.39 cm, fingers 3.1 -> 4.0; no cost in time
+        -> 0.39 cm, fingers 3.1 -> 4.0. Table 1 (the README's command, 200 test grasps):
+        GF column simulation 3.24 -> 2.40 cm, depth 0.58 -> 0.46 cm, volume 2.62 -> 2.14
+        cm³. The fit ~4 % slower (0.98 against 0.95 s median, the host's slow state)
     fit, refine : stage settings; ``frame_fit`` replaces ``fit`` for hand-frame fields,
         whose latent gives the wrist frame to start from (one start: mean fit error
         4.26 mm against 4.23 mm with two, in 77 % of the time, six test objects). 10 + 90
