@@ -250,7 +250,6 @@ def latent_hand_frame(net: torch.nn.Module, latent: torch.Tensor
     return rot[0].float(), wrist[0].float()
 
 
-
 def latent_hand_joints(net: torch.nn.Module, latent: torch.Tensor) -> torch.Tensor | None:
     """The 21 hand keypoints a hand-frame field's joint head regresses from a latent (D,):
     (21, 3) GF units in the GF (object-centric) frame, OpenPose order (the dataset's
@@ -261,13 +260,16 @@ def latent_hand_joints(net: torch.nn.Module, latent: torch.Tensor) -> torch.Tens
     with that frame (``x_gf = R x_local + p``, :func:`latent_hand_frame`)."""
     frame = latent_hand_frame(net, latent)
     decoder = getattr(net, "decoder", None)
-    branch = getattr(decoder, "branch", None) or getattr(decoder, "hand", None)
+    branch = getattr(decoder, "branch", None)  # one-branch decoder; two branches: its hand
+    if branch is None:
+        branch = getattr(decoder, "hand", None)
     if frame is None or getattr(branch, "joint_head", None) is None:
         return None
     with torch.no_grad():
         local = branch.predict_joints(latent.reshape(1, -1).float())[0].float()
     rot, wrist = frame
     return local @ rot.T + wrist
+
 
 def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
                   ) -> Callable[..., dict[str, torch.Tensor]] | None:

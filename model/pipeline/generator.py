@@ -157,19 +157,19 @@ class GeneratorConfig:
         hand to the 21 keypoints the head regresses from the latent
         (:func:`~model.pipeline.field.latent_hand_joints`), weighed by the fit's
         ``keypoint_weight`` (``frame_fit``: 4). The field's mesh alone leaves the fingers
-        loose: its thin fingertips are partly missing (true hand to mesh 5-8 mm on the
-        thumb and little finger), and the Chamfer fit then bends those fingers, so the
-        fitted hand lay 7.4 mm (mean vertex distance) from the true hand that the latent
-        encodes, though the mesh lay within 1.8 mm of it. Session 26, bundled v1.7,
-        posterior means of 30 training grasps with their own objects
-        (``/work/data/s26/fidelity.py``): 7.5 -> 3.1 mm, simulation 2.77 -> 1.17 cm (the
-        true hands 0.99), fingers in contact 2.9 -> 4.2; keypoint weight 1: 3.6 mm, 16:
-        3.0 mm. The GF column's bank draws on 8 test objects x 5 (true-mesh simulation,
-        ``scripts/gf_column_stages.py``): the fitted hand 7.3 -> 3.1 mm from the bank hand
-        it was drawn from, simulation 2.79 -> 2.41 cm (the bank hands 2.30), depth 0.51
-        -> 0.39 cm, fingers 3.1 -> 4.0. Table 1 (the README's command, 200 test grasps):
-        GF column simulation 3.24 -> 2.40 cm, depth 0.58 -> 0.46 cm, volume 2.62 -> 2.14
-        cm³. The fit ~4 % slower (0.98 against 0.95 s median, the host's slow state)
+        loose: its thin fingertips are partly missing (true hand to mesh 5-8 mm on the thumb
+        and little finger), and the Chamfer fit then bends those fingers, so the fitted hand
+        lay 7.4 mm (mean vertex distance) from the true hand that the latent encodes, though
+        the mesh lay within 1.8 mm of it. Session 26, bundled v1.7, posterior means of 30
+        training grasps with their own objects (``scripts/fit_fidelity.py --split train
+        --grasps 30``): 7.5 -> 3.1 mm, simulation 2.77 -> 1.17 cm (the true hands 0.99),
+        fingers in contact 2.9 -> 4.2; keypoint weight 1: 3.6 mm, 16: 3.0 mm. The GF column's
+        bank draws on 8 test objects x 5 (true-mesh simulation,
+        ``scripts/gf_column_stages.py``): the fitted hand 7.3 -> 3.1 mm from the bank hand it
+        was drawn from, simulation 2.79 -> 2.41 cm (the bank hands 2.30), depth 0.51 -> 0.39
+        cm, fingers 3.1 -> 4.0. Table 1 (the README's command, 200 test grasps): GF column
+        simulation 3.24 -> 2.40 cm, depth 0.58 -> 0.46 cm, volume 2.62 -> 2.14 cm³. The
+        fit is ~4 % slower (0.98 against 0.95 s median, the host's slow state)
     fit, refine : stage settings; ``frame_fit`` replaces ``fit`` for hand-frame fields,
         whose latent gives the wrist frame to start from (one start: mean fit error
         4.26 mm against 4.23 mm with two, in 77 % of the time, six test objects). 10 + 90

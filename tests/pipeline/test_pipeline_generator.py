@@ -297,3 +297,42 @@ def test_decoder_calls_are_padded_to_a_few_row_counts_with_the_same_values(
             assert torch.equal(padded[key], exact[key]), (n, key)
     assert all(r % F.PAD_ROWS == 0 for r in seen), seen
     assert lf.num_queries == 1 + 7 + F.PAD_ROWS + F.PAD_ROWS + 1 + 1000
+
+
+def test_the_fit_follows_the_decoded_joint_head(analytic_generator: Generator,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """``_decode_fit_refine`` hands a decoded grasp's joint-head keypoints (``_Decoded.joints``)
+    to the fit, and none when the field gave none; a mesh and keypoints of a known hand fit
+    back to it."""
+    import model.pipeline.generator as gen_module
+
+    hand = analytic_generator.hand
+    with torch.no_grad():
+        out = hand(hand_pose=hand.hands_mean.detach().reshape(1, 45).float())
+    verts = out.vertices[0].numpy().astype(np.float32)
+    joints = out.joints[0].double().numpy()
+    frame = (np.eye(3), out.joints16[0, 0].double().numpy())  # rest hand: no rotation
+    seen: list = []
+    real_fit = gen_module.fit_hand
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("keypoints"))
+        return real_fit(*args, **kwargs)
+
+    monkeypatch.setattr(gen_module, "fit_hand", spy)
+    bounds = (np.full(3, -1.0), np.full(3, 1.0))
+    for use in (True, False):
+        def decoded(latent, box, seed, mode=None, use=use):
+            return gen_module._Decoded(seed, verts, np.asarray(hand.faces),
+                                       np.asarray(hand.vertex_parts), 0, 0, 0.0, frame,
+                                       joints if use else None)
+
+        monkeypatch.setattr(analytic_generator, "decode_grasp", decoded)
+        cand = analytic_generator._decode_fit_refine(torch.zeros(1, 8), [3], bounds, False,
+                                                     None, {})[0]
+        assert cand is not None
+        err = np.linalg.norm(cand.fit_joints.double().numpy() - joints, axis=1).mean()
+        assert err < 0.003, err
+    assert seen[0] is not None and seen[0].shape == (1, 21, 3)
+    np.testing.assert_array_equal(seen[0][0], joints)
+    assert seen[1] is None
