@@ -277,6 +277,18 @@ class _FrameMixin:
         """Predicted ``(R (B, 3, 3), p (B, 3))`` or None for a decoder without a frame."""
         return None if self.frame_head is None else self.frame_head(latent)
 
+    def predict_hand_joints(self, latent: torch.Tensor) -> torch.Tensor | None:
+        """The joint head's (B, 21, 3) hand joints (GF units, in the hand frame of a
+        hand-frame decoder; ``out["hand_joints"]`` of ``forward``), or None without a joint
+        head (``part_joints``)."""
+        branch = self.hand_branch
+        return None if branch.joint_head is None else branch.predict_joints(latent)
+
+    @property
+    def hand_branch(self) -> SDFDecoder:
+        """The :class:`SDFDecoder` that carries the hand SDF and the part and joint heads."""
+        raise NotImplementedError
+
     @staticmethod
     def with_local(query_points: torch.Tensor, frame: Frame | None) -> torch.Tensor:
         """(B, Q, 3) GF points -> (B, Q, 6) ``[x_gf, x_local]``, or unchanged without frame."""
@@ -315,9 +327,14 @@ class GraspFieldDecoder(nn.Module, _FrameMixin):
         out = {"hand_sdf": sdf[..., 0], "object_sdf": sdf[..., 1]}
         if parts is not None:
             out["part_logits"] = parts
-        if self.branch.joint_head is not None:
-            out["hand_joints"] = self.branch.predict_joints(latent)
+        joints = self.predict_hand_joints(latent)
+        if joints is not None:
+            out["hand_joints"] = joints
         return out
+
+    @property
+    def hand_branch(self) -> SDFDecoder:
+        return self.branch
 
 
 class TwoBranchDecoder(nn.Module, _FrameMixin):
@@ -344,9 +361,14 @@ class TwoBranchDecoder(nn.Module, _FrameMixin):
         out = {"hand_sdf": hand_sdf[..., 0], "object_sdf": object_sdf[..., 0]}
         if parts is not None:
             out["part_logits"] = parts
-        if self.hand.joint_head is not None:
-            out["hand_joints"] = self.hand.predict_joints(latent)
+        joints = self.predict_hand_joints(latent)
+        if joints is not None:
+            out["hand_joints"] = joints
         return out
+
+    @property
+    def hand_branch(self) -> SDFDecoder:
+        return self.hand
 
 
 def build_decoder(latent_dim: int, cfg: Mapping[str, Any], hand_frame: int | None = None

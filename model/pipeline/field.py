@@ -259,16 +259,14 @@ def latent_hand_joints(net: torch.nn.Module, latent: torch.Tensor) -> torch.Tens
     The head predicts the keypoints in the latent's wrist frame; they are moved out of it
     with that frame (``x_gf = R x_local + p``, :func:`latent_hand_frame`)."""
     frame = latent_hand_frame(net, latent)
-    decoder = getattr(net, "decoder", None)
-    branch = getattr(decoder, "branch", None)  # one-branch decoder; two branches: its hand
-    if branch is None:
-        branch = getattr(decoder, "hand", None)
-    if frame is None or getattr(branch, "joint_head", None) is None:
+    if frame is None:
         return None
     with torch.no_grad():
-        local = branch.predict_joints(latent.reshape(1, -1).float())[0].float()
+        local = net.decoder.predict_hand_joints(latent.reshape(1, -1).float())
+    if local is None:
+        return None
     rot, wrist = frame
-    return local @ rot.T + wrist
+    return local[0].float() @ rot.T + wrist
 
 
 def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
