@@ -1,7 +1,10 @@
 """End-to-end time of one grasp (encode, decode + mesh, fit, refine), median over objects.
 
 With ``--hold`` the Generator's physics hold test runs too (its stage ``hold`` and the
-draws it took are printed; a redrawn grasp pays decode, fit and refine again).
+draws it took are printed; a redrawn grasp pays decode, fit and refine again); ``--set
+FIELD=VALUE`` overrides Generator settings as ``graspfield eval --set`` does (e.g.
+``hold_prescreen=8``: the physics pre-screen of the draws, whose simulations also count as
+``hold``).
 
     python scripts/bench_grasp_time.py --checkpoint model/checkpoints/gf-grasp-v1.safetensors \\
         --data /work/data/small --objects 8 --threads 2
@@ -32,14 +35,18 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=None,
                         help="meshing grid points per axis (default: the Generator's)")
     parser.add_argument("--hold", action="store_true", help="run the hold test")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="GeneratorConfig override, as graspfield eval --set (repeatable; "
+                             "e.g. hold_prescreen=8)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
     from model.geometry.frames import GF_SCALE
     from model.pipeline.generator import Generator, GeneratorConfig
+    from training.commands.evaluate import _generator_config
     from training.dataset import GraspShardDataset
 
-    config = GeneratorConfig(metrics=False, hold_test=args.hold)
+    config = _generator_config(GeneratorConfig(metrics=False, hold_test=args.hold), args.set)
     if args.resolution is not None:
         config.resolution = args.resolution
     gen = Generator.from_checkpoint(args.checkpoint, config=config)
@@ -62,10 +69,13 @@ def main() -> None:
         totals.append(time.perf_counter() - t)
         failed += int(res.failed)
         draws += int(res.timings.get("attempts", 1))
-        for name in ("encode", "decode_mesh", "fit", "refine") + (("hold",) if args.hold else ()):
+        for name in ("encode", "decode_mesh", "fit", "refine", "hold"):
             stages.setdefault(name, []).append(float(res.timings.get(name, 0.0)))
+    if not any(stages["hold"]):
+        del stages["hold"]
     print(f"{len(clouds)} objects, 1 grasp each, {args.threads} threads, failed {failed}, "
-          f"hold test {'on' if args.hold else 'off'}, draws {draws}")
+          f"hold test {'on' if args.hold else 'off'}, draws {draws}"
+          + (f", settings {' '.join(args.set)}" if args.set else ""))
     for name, values in stages.items():
         print(f"  {name:12s} median {statistics.median(values):.3f} s")
     print(f"  total        median {statistics.median(totals):.3f} s, "

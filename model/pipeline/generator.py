@@ -224,10 +224,19 @@ class GeneratorConfig:
         shifts of 1.5 mm
     hold_prescreen : with a grasp bank that stores its hands' poses (``graspfield fit-prior
         --bank`` from session 10 on), each draw first simulates the whole stored hands of up
-        to this many eligible candidates (unshifted, no decoding) and decodes the first that
-        holds (see ``_bank_prescreened``); 0 or 1: off (the default). Val split, 100 grasps,
-        5 draws: true-mesh displacement 1.44 cm with 8 pre-screens (1.98 draws per grasp)
-        against 1.26 cm without (2.08 draws), within this measure's noise (±0.25 cm)
+        to this many eligible candidates (unshifted, no decoding) in the hold test's world
+        (the surface reconstructed from the cloud) and decodes the first that holds (see
+        ``_bank_prescreened``); with or without the hold test (session 27); 0 or 1: off (the
+        default). Without the hold test, Table 1's command with 8 (200 test grasps, paired
+        against off): GF column simulation 2.35 -> 1.90 cm (-0.46 +- 0.16; 151 grasps drew
+        the same candidate), volume 2.17 -> 2.33 cm³, depth 0.46 -> 0.49 cm; GF +
+        refinement 2.29 -> 2.02 cm; 20 unseen procedural objects x 2 unrefined
+        (``scripts/ab_refine.py --no-refine --gen-set hold_prescreen=8``) 1.91 -> 1.58 cm.
+        One grasp 1.31 -> 1.53 s median (``scripts/bench_grasp_time.py --objects 16 --set
+        hold_prescreen=8``): the world's reconstruction and a few simulations, hence off by
+        default. With the hold test it adds nothing: Table 1's hold column 1.33 -> 1.37 cm,
+        volume 2.76 -> 3.22 cm³; val split, 100 grasps, 5 draws (session 10): 1.44 cm with 8
+        against 1.26 cm without, within this measure's noise (±0.25 cm)
     hold_vhacd_resolution : V-HACD voxel budget of the reconstructed surface (the
         evaluation uses 100,000 on true meshes; 20,000 took 0.6 s instead of 4.4 s on a
         bowl's 15,000-face cloud surface)
@@ -735,7 +744,7 @@ class Generator:
                 sdf_cache[0] = self.object_sdf(sdf_cloud, object_latent)
             return sdf_cache[0]
 
-        want_prescreen = hold and int(cfg.hold_prescreen) > 1
+        want_prescreen = int(cfg.hold_prescreen) > 1  # with or without the hold test
         with torch.no_grad():  # the bank's candidates are the request's, picks per seed
             bank = (self._bank_candidates(code, centred, obj_sdf, whole_hands=want_prescreen,
                                           gravity=hold_gravity)
@@ -768,7 +777,7 @@ class Generator:
         best: dict[int, _Candidate] = {}
         tries = dict.fromkeys(range(num_grasps), 0)
         pending = list(range(num_grasps))
-        with (tempfile.TemporaryDirectory(prefix="gf-hold-") if hold
+        with (tempfile.TemporaryDirectory(prefix="gf-hold-") if hold or prescreen
               else contextlib.nullcontext("")) as tmp:
             try:
                 if prescreen:
@@ -786,7 +795,7 @@ class Generator:
                     retry = []
                     for k, cand in zip(pending, cands, strict=True):
                         tries[k] += 1
-                        if cand is not None and world is not None:
+                        if hold and cand is not None and world is not None:
                             cand.hold_cm = self._hold_score(
                                 world, cand.vertices.numpy().astype(np.float64), faces,
                                 hold_gravity)
@@ -797,7 +806,7 @@ class Generator:
                         if cand is not None and (old is None or _hold_key(cand) < _hold_key(old)):
                             best[k] = cand
                         held = best.get(k)
-                        if held is None or (world is not None and held.hold_cm is not None
+                        if held is None or (hold and held.hold_cm is not None
                                             and (held.hold_cm > cfg.hold_max_cm or held.sunk)):
                             retry.append(k)
                     if world is not None:

@@ -122,6 +122,13 @@ class ReconstructorConfig:
     ----------
     resolution : grid points per axis of each meshing stage (paper: 128; 64 by default for
         latency: the second stage re-grids the hand's own box, ~3 mm spacing)
+    object_resolution : grid points per axis of the object mesh's second stage (None:
+        ``resolution``). 48 (session 27) against 64, gf-recon-v1 on 20 test images (one in
+        three of the first 60): object Chamfer 28.13 against 28.25 cm² mean, unaligned
+        (paired -0.12 +- 0.10), ~5.2k against ~9.4k vertices, the object mesh 0.45 against
+        0.57 s; a whole reconstruction 0.93x the time paired (8 images x 2 rounds, 2
+        threads: 2.00 against 2.16 s median), as the object mesh is what the overlapped fit
+        waits for. 40: 28.07 cm², 0.42 s
     initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
     first_stage_resolution : grid points per axis of the adaptive first stage of both meshes,
         whose only use is the box the second stage re-grids (None: ``resolution``, as the
@@ -179,6 +186,7 @@ class ReconstructorConfig:
     """
 
     resolution: int = 64
+    object_resolution: int | None = 48
     initial_resolution: int = 32
     first_stage_resolution: int | None = 33
     mode: str = "adaptive"
@@ -273,6 +281,8 @@ class Reconstructor:
                        "known_object": self.needs_object,
                        "training_steps": meta.get("training_steps"),
                        "mode": self.config.mode, "resolution": self.config.resolution,
+                       "object_resolution": self.config.object_resolution
+                       or self.config.resolution,
                        "hand_level_m": self.config.hand_level_m,
                        "bf16": self.config.bf16, "frame": "hand-root-relative camera frame, m"},
             "evaluation": meta.get("evaluation", {}),
@@ -326,13 +336,15 @@ class Reconstructor:
         with torch.no_grad():
             return self.net.predict_joints(latent)[0].double().numpy() / GF_SCALE
 
-    def _extract(self, field: Any, half_gf: float, level_gf: float = 0.0):
+    def _extract(self, field: Any, half_gf: float, level_gf: float = 0.0,
+                 resolution: int | None = None):
         """Mesh ``field`` (GF points -> GF units) in the cube of half side ``half_gf`` at
-        ``level_gf`` with the config's meshing settings (both meshes share them)."""
+        ``level_gf`` with the config's meshing settings (both meshes share them but the
+        second stage's ``resolution``; None: ``config.resolution``)."""
         cfg = self.config
         bounds = (np.full(3, -half_gf), np.full(3, half_gf))
         return extract_mesh(field, bounds, mode=cfg.mode,  # type: ignore[arg-type]
-                            level=level_gf, resolution=cfg.resolution,
+                            level=level_gf, resolution=int(resolution or cfg.resolution),
                             initial_resolution=cfg.initial_resolution,
                             chunk_size=cfg.chunk_size, lipschitz=cfg.lipschitz,
                             first_stage_resolution=cfg.first_stage_resolution)
@@ -369,7 +381,8 @@ class Reconstructor:
                 values = np.maximum(values, np.linalg.norm(points, axis=1) - r_gf)
             return values.astype(np.float32)
 
-        return self._extract(bounded, self._object_half_gf())
+        return self._extract(bounded, self._object_half_gf(),
+                             resolution=cfg.object_resolution or cfg.resolution)
 
     def _fit(self, latent: torch.Tensor, hand_v: NDArray[np.float64], parts: NDArray,
              seed: int, timings: dict[str, float]) -> FittedHand:

@@ -24,7 +24,8 @@ from model.pipeline.image_io import foreground_box, square_box
 from model.pipeline.reconstruct import Reconstructor, ReconstructorConfig, as_rgb_array
 from model.pipeline.results import RECONSTRUCTION_FRAME
 
-FAST = ReconstructorConfig(resolution=40, fit=FitConfig(num_inits=1, rigid_steps=5, full_steps=5))
+FAST = ReconstructorConfig(resolution=40, object_resolution=None,
+                           fit=FitConfig(num_inits=1, rigid_steps=5, full_steps=5))
 
 
 @pytest.fixture(scope="module")
@@ -135,6 +136,21 @@ def test_coarse_first_stage_finds_the_same_surfaces(tiny_checkpoint: Path) -> No
         assert abs(ra - rb) < 0.0005, (ra, rb)
         for d in (cKDTree(vb).query(va)[0], cKDTree(va).query(vb)[0]):
             assert d.max() < 0.003, d.max()
+
+
+def test_object_resolution_meshes_the_object_alone_coarser(tiny_checkpoint: Path) -> None:
+    """``object_resolution`` sets the object mesh's second-stage grid only: the hand mesh
+    stays the same, the object is the same sphere from fewer vertices."""
+    from dataclasses import replace
+
+    image = sphere_scene_image()
+    base = replace(FAST, resolution=48, metrics=False)
+    a, b = (Reconstructor.from_checkpoint(tiny_checkpoint, config=cfg).reconstruct(
+        image, fit_hand=False) for cfg in (base, replace(base, object_resolution=32)))
+    np.testing.assert_array_equal(a.hand_vertices, b.hand_vertices)
+    assert len(b.object_vertices) < 0.6 * len(a.object_vertices)
+    radius = np.linalg.norm(b.object_vertices - OBJECT_CENTRE_M, axis=1).mean()
+    assert abs(radius - OBJECT_RADIUS_M) < 0.004, radius
 
 
 def test_refinement_takes_the_fitted_hand_out_of_the_object(tiny_checkpoint: Path) -> None:

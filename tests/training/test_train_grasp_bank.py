@@ -336,3 +336,55 @@ def test_fit_grasp_bank_max_grasps_keeps_an_evenly_spaced_subset(fake_dataset: P
     # (the wrist is relative to the centroid of a per-item random cloud subset: close)
     assert torch.allclose(sub.bank_frame, full.bank_frame[[0, 2]], atol=0.01)
     assert torch.equal(sub.bank_hand, full.bank_hand[[0, 2]])
+
+
+def test_prescreen_runs_without_the_hold_test(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hold_prescreen`` > 1 screens the stored hands in the cloud's physics world even
+    when the hold test is off (the GF column's draws), and decodes the first that holds;
+    at 0 no world is built. Either way, without the hold test no grasp is redrawn."""
+    from types import SimpleNamespace
+
+    from model.pipeline.generator import _attempt_position, _BankCandidates
+
+    net = _net()
+    pts, normals = _box_cloud((0.16, 0.08, 0.05))
+    desc, axes = shape_descriptor(pts)
+    net.set_bank(torch.zeros(3, 8), frame_vector(torch.eye(3).expand(3, 3, 3), torch.zeros(3, 3)),
+                 torch.tensor(np.stack([desc] * 3), dtype=torch.float32),
+                 torch.tensor(np.stack([axes] * 3), dtype=torch.float32),
+                 torch.zeros(3, 24, 3), torch.arange(24) % 6, 3, hand_pose=torch.zeros(3, 55))
+    rows = 10
+    hands = np.arange(rows, dtype=np.float64)[:, None, None] * np.ones((rows, 4, 3))
+    bank = _BankCandidates(torch.arange(rows, dtype=torch.float32)[:, None].repeat(1, 3),
+                           np.arange(rows), hands)
+    start = _attempt_position(rows, 0, 0)
+    holding = (start + 2) % rows
+    simulated: list[int] = []
+    decoded: list[torch.Tensor] = []
+
+    class World:
+        def displacement(self, hand: np.ndarray, faces: np.ndarray) -> SimpleNamespace:
+            simulated.append(int(hand[0, 0]))
+            return SimpleNamespace(displacement_cm=0.5 if int(hand[0, 0]) == holding else 9.0)
+
+        def close(self) -> None:
+            pass
+
+    def decode(latents: torch.Tensor, *args: object) -> list[None]:
+        decoded.append(latents.clone())
+        return [None] * len(latents)
+
+    for screens in (4, 0):
+        gen = Generator(net, {}, config=GeneratorConfig(hold_prescreen=screens, frame_tries=1))
+        monkeypatch.setattr(gen, "_bank_candidates", lambda *a, **k: bank)
+        monkeypatch.setattr(gen, "_hold_world", lambda *a: World())
+        monkeypatch.setattr(gen, "_decode_fit_refine", decode)
+        simulated.clear()
+        decoded.clear()
+        out = gen.run(pts, num_grasps=1, seed=0, refine=False, hold_test=False)
+        assert len(decoded) == 1  # one attempt: no hold test, no redraw
+        if screens:
+            assert simulated == [start, (start + 1) % rows, holding]
+            assert int(decoded[0][0, 0]) == holding and out.result.timings["hold"] >= 0.0
+        else:
+            assert simulated == [] and int(decoded[0][0, 0]) == start
