@@ -128,7 +128,9 @@ class ReconstructorConfig:
         (paired -0.12 +- 0.10), ~5.2k against ~9.4k vertices, the object mesh 0.45 against
         0.57 s; a whole reconstruction 0.93x the time paired (8 images x 2 rounds, 2
         threads: 2.00 against 2.16 s median), as the object mesh is what the overlapped fit
-        waits for. 40: 28.07 cm², 0.42 s
+        waits for; the returned hand, refined against the coarser mesh, moved 2.8 mm and
+        kept its rows (hand Chamfer 1.056 against 1.063 cm² aligned, contact 100 % both).
+        40: 28.07 cm², 0.42 s
     initial_resolution : cells per axis of the coarsest adaptive grid (>= 32)
     first_stage_resolution : grid points per axis of the adaptive first stage of both meshes,
         whose only use is the box the second stage re-grids (None: ``resolution``, as the
