@@ -383,8 +383,7 @@ class Reconstructor:
                 values = np.maximum(values, np.linalg.norm(points, axis=1) - r_gf)
             return values.astype(np.float32)
 
-        return self._extract(bounded, self._object_half_gf(),
-                             resolution=cfg.object_resolution or cfg.resolution)
+        return self._extract(bounded, self._object_half_gf(), resolution=cfg.object_resolution)
 
     def _fit(self, latent: torch.Tensor, hand_v: NDArray[np.float64], parts: NDArray,
              seed: int, timings: dict[str, float]) -> FittedHand:
