@@ -47,6 +47,17 @@ def _box_cloud(extents: tuple[float, float, float], n: int = 1500, seed: int = 0
     return pts, normals
 
 
+def _install_three_grasp_bank(net: GraspingFieldVAE, pts: np.ndarray,
+                              hands: torch.Tensor) -> None:
+    """A bank of three grasps of the object ``pts`` (identity frames at its centroid, rest
+    poses) with stored hands ``hands`` (3, 24, 3), GF units, 24 points labelled by part."""
+    desc, axes = shape_descriptor(pts)
+    net.set_bank(torch.zeros(3, 8), frame_vector(torch.eye(3).expand(3, 3, 3), torch.zeros(3, 3)),
+                 torch.tensor(np.stack([desc] * 3), dtype=torch.float32),
+                 torch.tensor(np.stack([axes] * 3), dtype=torch.float32), hands,
+                 torch.arange(24) % 6, 3, hand_pose=torch.zeros(3, 55))
+
+
 def test_shape_descriptor_is_rotation_invariant_and_axes_align() -> None:
     pts, _ = _box_cloud((0.2, 0.08, 0.04))
     rot = Rotation.from_euler("xyz", [0.4, -1.1, 2.0]).as_matrix()
@@ -247,13 +258,8 @@ def test_support_rule_narrows_the_eligible_candidates_where_any_is_supported(
 
     net = _net()
     pts, normals = _box_cloud((0.16, 0.08, 0.05))
-    desc, axes = shape_descriptor(pts)
-    hands = torch.tensor(np.random.default_rng(0).normal(0, 0.02, (3, 24, 3)) * GF_SCALE,
-                         dtype=torch.float32)
-    net.set_bank(torch.zeros(3, 8), frame_vector(torch.eye(3).expand(3, 3, 3), torch.zeros(3, 3)),
-                 torch.tensor(np.stack([desc] * 3), dtype=torch.float32),
-                 torch.tensor(np.stack([axes] * 3), dtype=torch.float32), hands,
-                 torch.arange(24) % 6, 3, hand_pose=torch.zeros(3, 55))
+    _install_three_grasp_bank(net, pts, torch.tensor(
+        np.random.default_rng(0).normal(0, 0.02, (3, 24, 3)) * GF_SCALE, dtype=torch.float32))
     sdf = CloudSDF(pts, normals)
     code = net.encode_object(torch.as_tensor(pts * GF_SCALE, dtype=torch.float32)[None])
     loose = dict(bank_min_fingers=0, bank_max_depth_m=1.0, bank_whole_depth=False)
@@ -347,12 +353,8 @@ def test_prescreen_runs_without_the_hold_test(monkeypatch: pytest.MonkeyPatch) -
     from model.pipeline.generator import _attempt_position, _BankCandidates
 
     net = _net()
-    pts, normals = _box_cloud((0.16, 0.08, 0.05))
-    desc, axes = shape_descriptor(pts)
-    net.set_bank(torch.zeros(3, 8), frame_vector(torch.eye(3).expand(3, 3, 3), torch.zeros(3, 3)),
-                 torch.tensor(np.stack([desc] * 3), dtype=torch.float32),
-                 torch.tensor(np.stack([axes] * 3), dtype=torch.float32),
-                 torch.zeros(3, 24, 3), torch.arange(24) % 6, 3, hand_pose=torch.zeros(3, 55))
+    pts, _ = _box_cloud((0.16, 0.08, 0.05))
+    _install_three_grasp_bank(net, pts, torch.zeros(3, 24, 3))
     rows = 10
     hands = np.arange(rows, dtype=np.float64)[:, None, None] * np.ones((rows, 4, 3))
     bank = _BankCandidates(torch.arange(rows, dtype=torch.float32)[:, None].repeat(1, 3),
