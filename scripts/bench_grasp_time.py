@@ -4,7 +4,10 @@ With ``--hold`` the Generator's physics hold test runs too (its stage ``hold`` a
 draws it took are printed; a redrawn grasp pays decode, fit and refine again); ``--set
 FIELD=VALUE`` overrides Generator settings as ``graspfield eval --set`` does (e.g.
 ``hold_prescreen=8``: the physics pre-screen of the draws, whose simulations also count as
-``hold``).
+``hold``). ``--against FIELD=VALUE`` (repeatable) adds a second Generator with those
+settings on top of ``--set``'s and runs both on each object in turn, alternating which goes
+first, so a noisy machine slows both alike: it prints the second's stage medians too and
+the ratio of the two totals' medians, with the paired per-object difference.
 
     python scripts/bench_grasp_time.py --checkpoint model/checkpoints/gf-grasp-v1.safetensors \\
         --data /work/data/small --objects 8 --threads 2
@@ -38,6 +41,9 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="GeneratorConfig override, as graspfield eval --set (repeatable; "
                              "e.g. hold_prescreen=8)")
+    parser.add_argument("--against", action="append", default=[], metavar="FIELD=VALUE",
+                        help="a reference Generator with these settings too, interleaved "
+                             "per object (repeatable)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -49,7 +55,10 @@ def main() -> None:
     config = _generator_config(GeneratorConfig(metrics=False, hold_test=args.hold), args.set)
     if args.resolution is not None:
         config.resolution = args.resolution
-    gen = Generator.from_checkpoint(args.checkpoint, config=config)
+    gens = {"run": Generator.from_checkpoint(args.checkpoint, config=config)}
+    if args.against:
+        gens["against"] = Generator.from_checkpoint(
+            args.checkpoint, config=_generator_config(config, args.against))
     ds = GraspShardDataset(args.data, "test", queries_per_grasp=0, object_points=3000,
                            hand_points=16)
     clouds, seen = [], set()
@@ -61,26 +70,37 @@ def main() -> None:
             clouds.append(pts)
         if len(clouds) >= args.objects:
             break
-    gen.generate(clouds[0], num_grasps=1, seed=args.seed)  # warm-up
-    totals, stages, failed, draws = [], {}, 0, 0
+    for gen in gens.values():
+        gen.generate(clouds[0], num_grasps=1, seed=args.seed)  # warm-up
+    totals: dict[str, list[float]] = {name: [] for name in gens}
+    stages: dict[str, dict[str, list[float]]] = {name: {} for name in gens}
+    failed, draws = dict.fromkeys(gens, 0), dict.fromkeys(gens, 0)
     for k, cloud in enumerate(clouds):
-        t = time.perf_counter()
-        res = gen.generate(cloud, num_grasps=1, seed=args.seed + k)
-        totals.append(time.perf_counter() - t)
-        failed += int(res.failed)
-        draws += int(res.timings.get("attempts", 1))
-        for name in ("encode", "decode_mesh", "fit", "refine", "hold"):
-            stages.setdefault(name, []).append(float(res.timings.get(name, 0.0)))
-    if not any(stages["hold"]):
-        del stages["hold"]
-    print(f"{len(clouds)} objects, 1 grasp each, {args.threads} threads, failed {failed}, "
-          f"hold test {'on' if args.hold else 'off'}, draws {draws}"
-          + (f", settings {' '.join(args.set)}" if args.set else ""))
-    for name, values in stages.items():
-        print(f"  {name:12s} median {statistics.median(values):.3f} s")
-    print(f"  total        median {statistics.median(totals):.3f} s, "
-          f"p90 {float(np.percentile(totals, 90)):.3f} s")
-
+        order = list(gens) if k % 2 == 0 else list(reversed(gens))
+        for name in order:
+            t = time.perf_counter()
+            res = gens[name].generate(cloud, num_grasps=1, seed=args.seed + k)
+            totals[name].append(time.perf_counter() - t)
+            failed[name] += int(res.failed)
+            draws[name] += int(res.timings.get("attempts", 1))
+            for stage in ("encode", "decode_mesh", "fit", "refine", "hold"):
+                stages[name].setdefault(stage, []).append(float(res.timings.get(stage, 0.0)))
+    for name in gens:
+        settings = args.set + (args.against if name == "against" else [])
+        print(f"{'reference' if name == 'against' else 'run'}: {len(clouds)} objects, 1 grasp "
+              f"each, {args.threads} threads, failed {failed[name]}, hold test "
+              f"{'on' if args.hold else 'off'}, draws {draws[name]}"
+              + (f", settings {' '.join(settings)}" if settings else ""))
+        for stage, values in stages[name].items():
+            if any(values):
+                print(f"  {stage:12s} median {statistics.median(values):.3f} s")
+        print(f"  total        median {statistics.median(totals[name]):.3f} s, "
+              f"p90 {float(np.percentile(totals[name], 90)):.3f} s")
+    if "against" in gens:
+        diff = np.asarray(totals["run"]) - np.asarray(totals["against"])
+        ratio = statistics.median(totals["run"]) / statistics.median(totals["against"])
+        print(f"run / reference: {ratio:.3f}x median total; paired difference "
+              f"{diff.mean():+.3f} +- {diff.std(ddof=1) / np.sqrt(len(diff)):.3f} s (mean +- s.e.)")
 
 if __name__ == "__main__":
     main()

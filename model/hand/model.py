@@ -184,6 +184,52 @@ class HandModel(nn.Module):
         return _output(vertices, joints16, transforms, full_pose, transl,
                        torch.as_tensor(self.tip_vertex_ids))
 
+    def coarse_mesh(self, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+        """A coarser triangulation of the hand on a subset of its own vertices.
+
+        The rest template is decimated (quadric, ``fast_simplification``) to about
+        ``max_faces`` triangles and each new corner is snapped to its nearest template
+        vertex, so the coarse mesh of any posed hand is ``vertices[..., ids, :]`` with
+        ``faces``: no skinning of its own, the same topology for every pose. Faces that
+        snapping collapses are dropped; the mesh need not be closed (it serves as a static
+        triangle soup, e.g. in a physics test). Cached per ``max_faces``.
+
+        Parameters
+        ----------
+        max_faces : int
+            Target triangle count (>= 16). At or above the hand's own count the full
+            mesh comes back (``ids`` = every vertex).
+
+        Returns
+        -------
+        ids : (K,) int64, sorted rows of the full mesh
+        faces : (F, 3) int64, rows of ``ids``
+        """
+        max_faces = int(max_faces)
+        if max_faces < 16:
+            raise ValueError(f"max_faces must be >= 16, got {max_faces}")
+        cache = self.__dict__.setdefault("_coarse_meshes", {})
+        if max_faces not in cache:
+            full = np.asarray(self.faces, dtype=np.int64)
+            if max_faces >= len(full):
+                cache[max_faces] = (np.arange(self.num_vertices), full)
+            else:
+                import fast_simplification
+                from scipy.spatial import cKDTree
+
+                template = self.v_template.detach().double().numpy()
+                points, tris = fast_simplification.simplify(
+                    template, full, target_reduction=1.0 - max_faces / len(full))
+                snapped = cKDTree(template).query(points)[1][np.asarray(tris, np.int64)]
+                keep = ((snapped[:, 0] != snapped[:, 1]) & (snapped[:, 1] != snapped[:, 2])
+                        & (snapped[:, 0] != snapped[:, 2]))
+                snapped = snapped[keep]
+                ids, faces = np.unique(snapped, return_inverse=True)
+                cache[max_faces] = (ids.astype(np.int64),
+                                    faces.reshape(-1, 3).astype(np.int64))
+        ids, faces = cache[max_faces]
+        return ids.copy(), faces.copy()
+
     def subset(self, vertex_ids: np.ndarray) -> HandSubset:
         """A skinning layer for only ``vertex_ids`` (plus the fingertips); see :class:`HandSubset`."""
         return HandSubset(self, vertex_ids)

@@ -25,6 +25,7 @@ from model.metrics.simulation import (
     ObjectSimulation,
     SimulationResult,
     VhacdParams,
+    cluster_hulls,
     convex_decomposition,
     simulation_displacement_cm,
 )
@@ -41,6 +42,7 @@ __all__ = [
     "VhacdParams",
     "align_scale_translation",
     "chamfer_distance_cm2",
+    "cluster_hulls",
     "contact_ratio",
     "contact_report",
     "convex_decomposition",

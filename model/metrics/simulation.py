@@ -20,6 +20,11 @@ An unsupported object therefore falls by about ½·g·t² ≈ 10.4 cm (the
 semi-implicit integrator gives g·dt²·n(n+1)/2 ≈ 10.7 cm), which is the
 scale against which the paper's numbers (GT 1.66 cm, GF 2.07 cm) are read.
 
+A caller with its own convex parts (``ObjectSimulation(convex_parts=...)``) skips
+V-HACD: :func:`cluster_hulls` makes such parts from a surface and the points inside
+it in tens of milliseconds (the Generator's hold test on reconstructed clouds, where
+V-HACD took up to 2.5 s per concave object).
+
 V-HACD takes about a second per object at the default resolution and the
 dataset reuses each object for many grasps, so decompositions are cached on
 disk, keyed by the SHA-256 of the (centred) mesh and the V-HACD parameters.
@@ -52,6 +57,7 @@ __all__ = [
     "ObjectSimulation",
     "SimulationResult",
     "VhacdParams",
+    "cluster_hulls",
     "convex_decomposition",
     "convex_decomposition_path",
     "default_cache_dir",
@@ -279,6 +285,155 @@ def convex_decomposition_path(
     return out_path, centre, False
 
 
+def _mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Enclosed volume of a closed triangle mesh (divergence theorem), m³, unsigned."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    return abs(float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
+
+
+def _thin_hull(points: np.ndarray, max_vertices: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Convex hull (vertices, outward triangles) of ``points`` with at most ``max_vertices``
+    corners (farthest-point subset of the hull's own corners); None when degenerate."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        corners = points[ConvexHull(points).vertices]
+        if len(corners) > max_vertices:
+            chosen = [0]
+            dist = np.linalg.norm(corners - corners[0], axis=1)
+            for _ in range(max_vertices - 1):
+                chosen.append(int(dist.argmax()))
+                dist = np.minimum(dist, np.linalg.norm(corners - corners[chosen[-1]], axis=1))
+            corners = corners[chosen]
+            corners = corners[ConvexHull(corners).vertices]
+        hull = ConvexHull(corners)  # simplices index ``corners``: every point a corner
+    except (QhullError, ValueError):
+        return None
+    tris = hull.simplices.copy()
+    # Qhull's facets are unordered: orient each outward (away from the centroid).
+    centre = corners.mean(0)
+    a, b, c = (corners[tris[:, i]] for i in range(3))
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a - centre) < 0
+    tris[inward] = tris[inward][:, ::-1]
+    return corners, tris
+
+
+def cluster_hulls(
+    surface_vertices: ArrayLike,
+    surface_faces: ArrayLike,
+    inside_points: ArrayLike | None = None,
+    spacing_m: float | None = None,
+    max_hulls: int = 32,
+    excess_m3: float = 1e-6,
+    max_vertices_per_hull: int = 64,
+    seed: int = 0,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A fast convex decomposition: the solid split in two until each piece's hull fits it.
+
+    Meant for surfaces rebuilt on a grid (the Generator's cloud SDF), where V-HACD takes
+    0.3-2.5 s on concave objects (40-85 hulls of a bumpy surface) against tens of
+    milliseconds here. The solid is the surface vertices together with ``inside_points``;
+    its volume per piece is measured as the piece's occupied cells of a ``spacing_m`` grid
+    (a thin wall occupies one layer). The piece whose convex hull exceeds that volume most
+    is split by 2-means, and so on, until no hull exceeds its piece by more than
+    ``excess_m3`` or there are ``max_hulls``: a hull spans a thin wall's two faces but not
+    the cavity between two walls, which the split separates first.
+
+    Parameters
+    ----------
+    surface_vertices : (n, 3) float, metres
+    surface_faces : (m, 3) int
+        Closed surface.
+    inside_points : (k, 3) float, metres, optional
+        Points inside the solid (e.g. the grid's negative samples).
+    spacing_m : float, optional
+        Cell size of the occupancy count; default the median edge length of the surface.
+    max_hulls : int
+        At most this many hulls (>= 1).
+    excess_m3 : float
+        A hull may enclose this much more than its piece's occupied cells.
+    max_vertices_per_hull : int
+        Corners kept per hull (farthest-point subset), as V-HACD's ``maxNumVerticesPerCH``.
+    seed : int
+        Seeds the 2-means starts.
+
+    Returns
+    -------
+    list of (vertices (k, 3) float metres, faces (j, 3) int)
+        One entry per convex hull, outward-oriented triangles.
+    """
+    import heapq
+
+    from scipy.cluster.vq import kmeans2
+
+    v, f = _as_mesh(surface_vertices, surface_faces)
+    if int(max_hulls) < 1:
+        raise ValueError(f"max_hulls must be >= 1, got {max_hulls}")
+    corners = max(4, int(max_vertices_per_hull))
+    points = v if inside_points is None else np.concatenate(
+        [v, np.asarray(inside_points, np.float64).reshape(-1, 3)])
+    if spacing_m is None:
+        spacing_m = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
+    spacing = max(float(spacing_m), 1e-6)
+    origin = points.min(0)
+    rng = np.random.default_rng(int(seed))
+
+    def piece(member: np.ndarray) -> tuple[float, np.ndarray, tuple | None]:
+        hull = _thin_hull(member, corners) if len(member) >= 4 else None
+        if hull is None:
+            return 0.0, member, None
+        cells = np.unique(np.floor((member - origin) / spacing).astype(np.int64), axis=0)
+        return _mesh_volume(*hull) - len(cells) * spacing ** 3, member, hull
+
+    first = piece(points)
+    if first[2] is None:
+        raise ValueError("the surface is degenerate (no convex hull)")
+    heap = [(-first[0], 0, first)]
+    done: list[tuple] = []
+    serial = 1
+    while heap and len(heap) + len(done) < int(max_hulls):
+        excess, _, (_, member, hull) = heapq.heappop(heap)
+        if -excess <= float(excess_m3) or len(member) < 8:
+            done.append(hull)
+            continue
+        _, label = kmeans2(member, 2, iter=10, minit="++", seed=rng)
+        halves = [member[label == c] for c in (0, 1)]
+        if min(len(h) for h in halves) < 4:
+            done.append(hull)
+            continue
+        for half in halves:
+            part = piece(half)
+            if part[2] is not None:
+                heapq.heappush(heap, (-part[0], serial, part))
+                serial += 1
+    hulls = [h for h in done if h is not None] + [item[2][2] for item in heap]
+    return hulls or [first[2]]
+
+
+def _parts_path(parts: Sequence[tuple[np.ndarray, np.ndarray]], centre: np.ndarray,
+                directory: Path) -> Path:
+    """Convex ``parts`` (object frame, metres) as a multi-object OBJ centred at ``centre``,
+    in ``directory`` (content-keyed, so repeated parts share one file)."""
+    lines: list[str] = []
+    base = 1
+    digest = hashlib.sha256()
+    for i, (pv, pf) in enumerate(parts):
+        pv = np.asarray(pv, np.float64) - centre
+        pf = np.asarray(pf, np.int64)
+        digest.update(np.round(pv, 7).astype("<f8").tobytes() + pf.astype("<i8").tobytes())
+        lines.append(f"o hull{i}")
+        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in pv]
+        lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in pf]
+        base += len(pv)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"parts-{digest.hexdigest()}.obj"
+    if not path.is_file():
+        tmp = directory / f".{path.name}.{os.getpid()}.{threading.get_ident()}"
+        tmp.write_text("\n".join(lines) + "\n")
+        os.replace(tmp, path)
+    return path
+
+
 def convex_decomposition(
     object_vertices: ArrayLike,
     object_faces: ArrayLike,
@@ -325,6 +480,10 @@ class ObjectSimulation:
     cache_dir : path, optional
         V-HACD cache directory; see :func:`default_cache_dir`.
     vhacd_params : VhacdParams, optional
+    convex_parts : list of (vertices (k, 3), faces (j, 3)), optional
+        The object's convex parts (metres, the frame of ``object_vertices``), e.g. from
+        :func:`cluster_hulls`, instead of its V-HACD decomposition; the body frame still
+        sits at the mean of ``object_vertices``.
 
     Examples
     --------
@@ -344,14 +503,24 @@ class ObjectSimulation:
         object_restitution: float = 0.5,
         cache_dir: str | os.PathLike[str] | None = None,
         vhacd_params: VhacdParams | None = None,
+        convex_parts: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> None:
         import pybullet
 
         self._pb = pybullet
         t0 = time.perf_counter()
-        obj_path, centre, cached = convex_decomposition_path(
-            object_vertices, object_faces, cache_dir, vhacd_params
-        )
+        if convex_parts is not None:
+            if not len(convex_parts):
+                raise ValueError("convex_parts is empty")
+            v, _ = _as_mesh(object_vertices, object_faces)
+            centre = v.mean(axis=0)
+            directory = (Path(cache_dir).expanduser() if cache_dir is not None
+                         else default_cache_dir())
+            obj_path, cached = _parts_path(convex_parts, centre, directory), False
+        else:
+            obj_path, centre, cached = convex_decomposition_path(
+                object_vertices, object_faces, cache_dir, vhacd_params
+            )
         self.decomposition_time_s = time.perf_counter() - t0
         self.decomposition_cached = cached
         self.n_convex_parts = len(_read_obj_parts(obj_path))

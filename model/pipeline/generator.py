@@ -237,9 +237,29 @@ class GeneratorConfig:
         default. With the hold test it adds nothing: Table 1's hold column 1.33 -> 1.37 cm,
         volume 2.76 -> 3.22 cm³; val split, 100 grasps, 5 draws (session 10): 1.44 cm with 8
         against 1.26 cm without, within this measure's noise (±0.25 cm)
+    hold_prescreen_faces : the prescreen simulates the stored hands with the hand
+        model's template decimated to at most this many faces
+        (``HandModel.coarse_mesh``; 900 -> 445 vertices and 886 of the 3,734 faces), 0:
+        the full hand. pybullet's collision detection is most of a simulation's cost
+        (2.2 ms a step with the full hand): one prescreen simulation 0.08-0.10 s with the
+        full hand, 0.04 s at 900 faces (session 28). The simulation is chaotic (a 0.2 mm
+        jitter of the full hand keeps a displacement rank correlation of only 0.67; the
+        900-face hand 0.58), so the coarse hand screens nearly as well: Table 1's GF
+        column with ``hold_prescreen=8`` read 2.09 cm at 900 faces against 1.90 cm with
+        the full hand (paired +0.19 +- 0.13) and 2.35 cm without the prescreen (-0.27 +-
+        0.11). The hold test itself always simulates the full fitted hand
     hold_vhacd_resolution : V-HACD voxel budget of the reconstructed surface (the
         evaluation uses 100,000 on true meshes; 20,000 took 0.6 s instead of 4.4 s on a
         bowl's 15,000-face cloud surface)
+    hold_decomposition : how the hold test's world (and the prescreen's) splits the
+        surface reconstructed from the cloud into convex parts: ``"vhacd"`` (pybullet's
+        V-HACD at ``hold_vhacd_resolution``) or ``"clusters"``
+        (``model.metrics.simulation.cluster_hulls``: recursive 2-means on the surface,
+        split where a hull exceeds the cloud SDF's occupied cells). On the 40 objects of
+        Table 1, V-HACD took 0.03 s on convex objects and 0.3-2.5 s (40-85 hulls) on
+        concave ones, mean 0.47 s; the clusters 5-200 ms (median 40 ms) with comparable
+        hull volumes (session 28)
+    hold_max_hulls : at most this many convex parts with ``hold_decomposition="clusters"``
     """
 
     resolution: int = 64
@@ -283,8 +303,11 @@ class GeneratorConfig:
     hold_shifts: int = 4
     hold_shift_m: float = 0.0015
     hold_prescreen: int = 0
+    hold_prescreen_faces: int = 900
     hold_gravity: tuple[float, float, float] = (0.0, 0.0, -9.8)
     hold_vhacd_resolution: int = 20_000
+    hold_decomposition: str = "vhacd"
+    hold_max_hulls: int = 32
 
 
 SAMPLERS = ("auto", "bank", "gaussian")
@@ -756,11 +779,15 @@ class Generator:
         taken: set[int] | None = set() if hold else None  # bank sources drawn (retries skip)
         prescreen = want_prescreen and bank is not None and bank.hands_m is not None
 
+        screen_ids, screen_faces = (self.hand.coarse_mesh(int(cfg.hold_prescreen_faces))
+                                    if int(cfg.hold_prescreen_faces) > 0
+                                    else (slice(None), faces))
+
         def stored_hand_score(row: int) -> float:
             if row not in screened:
                 t = time.perf_counter()
-                screened[row] = (np.inf if world is None else float(
-                    world.displacement(bank.hands_m[row], faces).displacement_cm))
+                screened[row] = (np.inf if world is None else float(world.displacement(
+                    bank.hands_m[row][screen_ids], screen_faces).displacement_cm))
                 _add(timings, "hold", time.perf_counter() - t)
             return screened[row]
 
@@ -948,16 +975,25 @@ class Generator:
                     timings: dict[str, float]) -> Any:
         """The hold test's pybullet world: the cloud's reconstructed surface, decomposed
         into ``cache_dir`` (the call's own temporary directory); None without a surface."""
-        from model.metrics.simulation import ObjectSimulation, VhacdParams
+        from model.metrics.simulation import ObjectSimulation, VhacdParams, cluster_hulls
 
         t = time.perf_counter()
         verts, faces = cloud_sdf.surface_mesh()
         world = None
         if len(faces):
+            verts = verts.astype(np.float64)
+            parts = None
+            if self.config.hold_decomposition == "clusters":
+                parts = cluster_hulls(verts, faces, cloud_sdf.inside_points(),
+                                      cloud_sdf.grid.spacing,
+                                      max_hulls=int(self.config.hold_max_hulls))
+            elif self.config.hold_decomposition != "vhacd":
+                raise ValueError("hold_decomposition must be 'clusters' or 'vhacd', got "
+                                 f"{self.config.hold_decomposition!r}")
             world = ObjectSimulation(
-                verts.astype(np.float64), faces, gravity=tuple(float(g) for g in gravity),
-                cache_dir=cache_dir,
-                vhacd_params=VhacdParams(resolution=int(self.config.hold_vhacd_resolution)))
+                verts, faces, gravity=tuple(float(g) for g in gravity), cache_dir=cache_dir,
+                vhacd_params=VhacdParams(resolution=int(self.config.hold_vhacd_resolution)),
+                convex_parts=parts)
         _add(timings, "hold", time.perf_counter() - t)
         return world
 

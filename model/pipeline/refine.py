@@ -165,6 +165,13 @@ class CloudSDF:
         """(B, N, 3) metres -> (B, N) signed distance, metres (differentiable)."""
         return self.grid(points)
 
+    def inside_points(self) -> NDArray[np.float64]:
+        """The grid's sample points with a negative distance (inside the object), (K, 3)
+        metres."""
+        values = self.grid.values.numpy()
+        index = np.argwhere(values < 0)
+        return self.grid.origin.double().numpy() + self.grid.spacing * index.astype(np.float64)
+
     def surface_mesh(self) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
         """Zero level set of the grid (marching cubes): an object mesh for the metrics and
         the Generator's hold test, metres. Computed once per instance (the grid is fixed)."""
@@ -271,12 +278,16 @@ def orient_normals(points: ArrayLike, normals: ArrayLike,
     dist, idx = cKDTree(pts).query(pts, k=k)  # also the neighbour vote's, below
     plus, minus = free_lengths(pts, nrm, 1.5 * float(np.median(dist[:, min(1, k - 1)])))
     seen = np.where(plus > 2 * minus, 1.0, np.where(minus > 2 * plus, -1.0, 0.0))
-    if object_sdf is not None:
-        both = np.concatenate([pts + offset_m * nrm, pts - offset_m * nrm])
-        values = np.asarray(object_sdf(both), np.float64)  # type: ignore[operator]
-        diff = values[: len(pts)] - values[len(pts):]
+    # The field decides only where visibility could not (``seen == 0``; elsewhere ``seen``
+    # wins below), so only those points are queried (a 3,000-point cloud: ~60 % fewer).
+    unseen = np.flatnonzero(seen == 0)
+    if object_sdf is not None and len(unseen):
+        p, n = pts[unseen], nrm[unseen]
+        values = np.asarray(object_sdf(np.concatenate([p + offset_m * n, p - offset_m * n])),
+                            np.float64)  # type: ignore[operator]
+        diff = values[: len(unseen)] - values[len(unseen):]
         decisive = np.abs(diff) > 0.1 * offset_m
-        sign = np.where(decisive, np.sign(diff), sign)
+        sign[unseen] = np.where(decisive, np.sign(diff), sign[unseen])
     sign = np.where(seen != 0, seen, sign)
     # Points that could not tell take the majority of the neighbours that could, on the
     # same sheet of surface (nearly in the point's tangent plane, so not the far face of

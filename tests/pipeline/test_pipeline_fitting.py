@@ -259,6 +259,39 @@ def test_orient_normals_by_visibility_on_a_thin_bowl() -> None:
     assert centroid_rule < 0.6  # what the cloud SDF used before (inner face all wrong)
 
 
+def test_orient_normals_asks_the_field_only_where_visibility_cannot_tell() -> None:
+    """The field's sign counts only where the free lengths left a point undecided (here a
+    flat patch beside a bowl, free on both sides): it is queried at those points alone
+    (both offsets), and it orients the patch."""
+    from model.pipeline.refine import free_lengths
+
+    outer = trimesh.creation.icosphere(subdivisions=4, radius=0.08)
+    inner = trimesh.creation.icosphere(subdivisions=4, radius=0.076)
+    pts_o = np.asarray(outer.vertices)[np.asarray(outer.vertices)[:, 2] < 0]
+    pts_i = np.asarray(inner.vertices)[np.asarray(inner.vertices)[:, 2] < 0]
+    grid = np.linspace(-0.02, 0.02, 9)
+    patch = np.stack(np.meshgrid(grid + 0.3, grid, [0.15], indexing="ij"), -1).reshape(-1, 3)
+    pts = np.concatenate([pts_o, pts_i, patch])
+    true = np.concatenate([pts_o / 0.08, -pts_i / 0.076, np.tile([0.0, 0.0, 1.0],
+                                                                  (len(patch), 1))])
+    flipped = true * np.where(np.arange(len(pts)) % 2, 1.0, -1.0)[:, None]
+    asked: list[int] = []
+
+    def field(x: np.ndarray) -> np.ndarray:  # rises along +z: the patch faces up
+        asked.append(len(x))
+        return x[:, 2] - 0.15
+
+    oriented = orient_normals(pts, flipped, field)
+    from scipy.spatial import cKDTree
+
+    spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+    plus, minus = free_lengths(pts, flipped, 1.5 * spacing)
+    undecided = int(np.sum(~((plus > 2 * minus) | (minus > 2 * plus))))
+    assert len(patch) <= undecided < len(pts) // 2 and asked == [2 * undecided]
+    agree = np.sum(oriented * true, axis=1) > 0
+    assert agree[-len(patch):].all() and agree.mean() > 0.9, agree.mean()
+
+
 def test_refinement_squeeze_option_flexes_fingers_near_the_surface() -> None:
     """``squeeze_rounds`` (off by default) flexes the fingers the snap left near the box."""
     from model.pipeline.refine import RefineConfig

@@ -347,7 +347,8 @@ def test_fit_grasp_bank_max_grasps_keeps_an_evenly_spaced_subset(fake_dataset: P
 def test_prescreen_runs_without_the_hold_test(monkeypatch: pytest.MonkeyPatch) -> None:
     """``hold_prescreen`` > 1 screens the stored hands in the cloud's physics world even
     when the hold test is off (the GF column's draws), and decodes the first that holds;
-    at 0 no world is built. Either way, without the hold test no grasp is redrawn."""
+    at 0 no world is built. Either way, without the hold test no grasp is redrawn. The
+    screen simulates the hand's coarse mesh (``hold_prescreen_faces``)."""
     from types import SimpleNamespace
 
     from model.pipeline.generator import _attempt_position, _BankCandidates
@@ -356,7 +357,10 @@ def test_prescreen_runs_without_the_hold_test(monkeypatch: pytest.MonkeyPatch) -
     pts, _ = _box_cloud((0.16, 0.08, 0.05))
     _install_three_grasp_bank(net, pts, torch.zeros(3, 24, 3))
     rows = 10
-    hands = np.arange(rows, dtype=np.float64)[:, None, None] * np.ones((rows, 4, 3))
+    hand = Generator(net, {}).hand
+    coarse_ids, coarse_faces = hand.coarse_mesh(900)
+    hands = np.arange(rows, dtype=np.float64)[:, None, None] * np.ones(
+        (rows, hand.num_vertices, 3))
     bank = _BankCandidates(torch.arange(rows, dtype=torch.float32)[:, None].repeat(1, 3),
                            np.arange(rows), hands)
     start = _attempt_position(rows, 0, 0)
@@ -366,6 +370,7 @@ def test_prescreen_runs_without_the_hold_test(monkeypatch: pytest.MonkeyPatch) -
 
     class World:
         def displacement(self, hand: np.ndarray, faces: np.ndarray) -> SimpleNamespace:
+            assert hand.shape == (len(coarse_ids), 3) and np.array_equal(faces, coarse_faces)
             simulated.append(int(hand[0, 0]))
             return SimpleNamespace(displacement_cm=0.5 if int(hand[0, 0]) == holding else 9.0)
 
