@@ -13,7 +13,10 @@ the ratio of the two totals' medians, with the paired per-object difference.
         --data /work/data/small --objects 8 --threads 2
 
 Objects: the first distinct objects of the test split (3,000-point clouds from the
-dataset). Metrics are switched off (they are not part of producing a grasp). Prints the
+dataset; the first categories only, whose objects are mostly convex), or with ``--spread``
+that many objects evenly spaced over the split's categories (as ``graspfield eval
+--max-objects`` picks them), their clouds sampled from the meshes as the evaluation does.
+Metrics are switched off (they are not part of producing a grasp). Prints the
 per-stage medians and the total's median and p90; one warm-up grasp is not counted.
 """
 
@@ -38,6 +41,9 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=None,
                         help="meshing grid points per axis (default: the Generator's)")
     parser.add_argument("--hold", action="store_true", help="run the hold test")
+    parser.add_argument("--spread", action="store_true",
+                        help="objects evenly spaced over the split's categories (as eval picks "
+                             "them) instead of the first distinct ones")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="GeneratorConfig override, as graspfield eval --set (repeatable; "
                              "e.g. hold_prescreen=8)")
@@ -47,10 +53,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    from model.geometry.frames import GF_SCALE
     from model.pipeline.generator import Generator, GeneratorConfig
     from training.commands.evaluate import _generator_config
-    from training.dataset import GraspShardDataset
 
     config = _generator_config(GeneratorConfig(metrics=False, hold_test=args.hold), args.set)
     if args.resolution is not None:
@@ -59,17 +63,8 @@ def main() -> None:
     if args.against:
         gens["against"] = Generator.from_checkpoint(
             args.checkpoint, config=_generator_config(config, args.against))
-    ds = GraspShardDataset(args.data, "test", queries_per_grasp=0, object_points=3000,
-                           hand_points=16)
-    clouds, seen = [], set()
-    for i in range(len(ds)):
-        pts = ds[i]["object_points"].numpy() / GF_SCALE
-        key = tuple(np.round(np.ptp(pts, axis=0), 3))
-        if key not in seen:
-            seen.add(key)
-            clouds.append(pts)
-        if len(clouds) >= args.objects:
-            break
+    clouds = (_spread_clouds(args.data, args.objects, args.seed) if args.spread
+              else _first_clouds(args.data, args.objects))
     for gen in gens.values():
         gen.generate(clouds[0], num_grasps=1, seed=args.seed)  # warm-up
     totals: dict[str, list[float]] = {name: [] for name in gens}
@@ -101,6 +96,35 @@ def main() -> None:
         ratio = statistics.median(totals["run"]) / statistics.median(totals["against"])
         print(f"run / reference: {ratio:.3f}x median total; paired difference "
               f"{diff.mean():+.3f} +- {diff.std(ddof=1) / np.sqrt(len(diff)):.3f} s (mean +- s.e.)")
+
+def _first_clouds(data: Path, n: int) -> list[np.ndarray]:
+    """The dataset's 3,000-point clouds (metres) of the split's first ``n`` distinct objects."""
+    from model.geometry.frames import GF_SCALE
+    from training.dataset import GraspShardDataset
+
+    ds = GraspShardDataset(data, "test", queries_per_grasp=0, object_points=3000,
+                           hand_points=16)
+    clouds, seen = [], set()
+    for i in range(len(ds)):
+        pts = ds[i]["object_points"].numpy() / GF_SCALE
+        key = tuple(np.round(np.ptp(pts, axis=0), 3))
+        if key not in seen:
+            seen.add(key)
+            clouds.append(pts)
+        if len(clouds) >= n:
+            break
+    return clouds
+
+
+def _spread_clouds(data: Path, n: int, seed: int) -> list[np.ndarray]:
+    """Clouds (metres, ``CLOUD_POINTS`` each) of ``n`` test objects evenly spaced over the
+    split, sampled from their meshes as ``graspfield eval`` samples them."""
+    from model.geometry.sampling import sample_surface
+    from model.pipeline.evaluation import CLOUD_POINTS, dataset_objects
+
+    return [sample_surface(obj.vertices, obj.faces, CLOUD_POINTS, seed + k)[0]
+            for k, obj in enumerate(dataset_objects(data, "test", n, gt_per_object=0))]
+
 
 if __name__ == "__main__":
     main()

@@ -375,29 +375,34 @@ def cluster_hulls(
     if spacing_m is None:
         spacing_m = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
     spacing = max(float(spacing_m), 1e-6)
-    origin = points.min(0)
+    # Each point's occupancy cell as one integer (a 1-D unique per piece sorts far faster
+    # than the rows of an (n, 3) index array).
+    cell = np.floor((points - points.min(0)) / spacing).astype(np.int64)
+    dims = cell.max(0) + 1
+    keys = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     rng = np.random.default_rng(int(seed))
 
-    def piece(member: np.ndarray) -> tuple[float, np.ndarray, tuple | None]:
+    def piece(index: np.ndarray) -> tuple[float, np.ndarray, tuple | None]:
+        member = points[index]
         hull = _thin_hull(member, corners) if len(member) >= 4 else None
         if hull is None:
-            return 0.0, member, None
-        cells = np.unique(np.floor((member - origin) / spacing).astype(np.int64), axis=0)
-        return _mesh_volume(*hull) - len(cells) * spacing ** 3, member, hull
+            return 0.0, index, None
+        cells = len(np.unique(keys[index]))
+        return _mesh_volume(*hull) - cells * spacing ** 3, index, hull
 
-    first = piece(points)
+    first = piece(np.arange(len(points)))
     if first[2] is None:
         raise ValueError("the surface is degenerate (no convex hull)")
     heap = [(-first[0], 0, first)]
     done: list[tuple] = []
     serial = 1
     while heap and len(heap) + len(done) < int(max_hulls):
-        excess, _, (_, member, hull) = heapq.heappop(heap)
-        if -excess <= float(excess_m3) or len(member) < 8:
+        excess, _, (_, index, hull) = heapq.heappop(heap)
+        if -excess <= float(excess_m3) or len(index) < 8:
             done.append(hull)
             continue
-        _, label = kmeans2(member, 2, iter=10, minit="++", seed=rng)
-        halves = [member[label == c] for c in (0, 1)]
+        _, label = kmeans2(points[index], 2, iter=10, minit="++", seed=rng)
+        halves = [index[label == c] for c in (0, 1)]
         if min(len(h) for h in halves) < 4:
             done.append(hull)
             continue

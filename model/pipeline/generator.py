@@ -226,17 +226,18 @@ class GeneratorConfig:
         --bank`` from session 10 on), each draw first simulates the whole stored hands of up
         to this many eligible candidates (unshifted, no decoding) in the hold test's world
         (the surface reconstructed from the cloud) and decodes the first that holds (see
-        ``_bank_prescreened``); with or without the hold test (session 27); 0 or 1: off (the
-        default). Without the hold test, Table 1's command with 8 (200 test grasps, paired
-        against off): GF column simulation 2.35 -> 1.90 cm (-0.46 +- 0.16; 151 grasps drew
-        the same candidate), volume 2.17 -> 2.33 cm³, depth 0.46 -> 0.49 cm; GF +
-        refinement 2.29 -> 2.02 cm; 20 unseen procedural objects x 2 unrefined
-        (``scripts/ab_refine.py --no-refine --gen-set hold_prescreen=8``) 1.91 -> 1.58 cm.
-        One grasp 1.31 -> 1.53 s median (``scripts/bench_grasp_time.py --objects 16 --set
-        hold_prescreen=8``): the world's reconstruction and a few simulations, hence off by
-        default. With the hold test it adds nothing: Table 1's hold column 1.33 -> 1.37 cm,
-        volume 2.76 -> 3.22 cm³; val split, 100 grasps, 5 draws (session 10): 1.44 cm with 8
-        against 1.26 cm without, within this measure's noise (±0.25 cm)
+        ``_bank_prescreened``); with or without the hold test (session 27); 0 or 1: off;
+        None (the default, session 29): 8 without the hold test, off with it
+        (:meth:`Generator.prescreen_count`). Session 29, Table 1's command (200 test
+        grasps, paired against off), with the 900-face screening hand and
+        ``hold_decomposition="clusters"``: GF column simulation 2.35 -> 1.98 cm (-0.37 +-
+        0.12), volume 2.17 -> 2.19 cm³, depth 0.46 -> 0.47 cm; GF + refinement 2.29 ->
+        1.96 cm (-0.33 +- 0.10); with the hold test it does harm: hold column 1.33 ->
+        1.46 cm (+0.13 +- 0.08), volume 2.76 -> 3.25 cm³ (+0.50 +- 0.46), because the hold
+        test already redraws what drops the object, hence off there. Session 27 (full
+        hand, V-HACD): GF 2.35 -> 1.90 cm (-0.46 +- 0.16), one grasp 1.31 -> 1.53 s; 20
+        unseen procedural objects x 2 unrefined (``scripts/ab_refine.py --no-refine
+        --gen-set hold_prescreen=8``) 1.91 -> 1.58 cm
     hold_prescreen_faces : the prescreen simulates the stored hands with the hand
         model's template decimated to at most this many faces
         (``HandModel.coarse_mesh``; 900 -> 445 vertices and 886 of the 3,734 faces), 0:
@@ -253,12 +254,17 @@ class GeneratorConfig:
         bowl's 15,000-face cloud surface)
     hold_decomposition : how the hold test's world (and the prescreen's) splits the
         surface reconstructed from the cloud into convex parts: ``"vhacd"`` (pybullet's
-        V-HACD at ``hold_vhacd_resolution``) or ``"clusters"``
+        V-HACD at ``hold_vhacd_resolution``), ``"clusters"``
         (``model.metrics.simulation.cluster_hulls``: recursive 2-means on the surface,
-        split where a hull exceeds the cloud SDF's occupied cells). On the 40 objects of
-        Table 1, V-HACD took 0.03 s on convex objects and 0.3-2.5 s (40-85 hulls) on
-        concave ones, mean 0.47 s; the clusters 5-200 ms (median 40 ms) with comparable
-        hull volumes (session 28)
+        split where a hull exceeds the cloud SDF's occupied cells) or ``"auto"`` (the
+        default): V-HACD for the hold test, the clusters when only the prescreen uses the
+        world. On the 40 objects of Table 1, V-HACD took 0.03 s on convex objects and
+        0.3-2.5 s (40-85 hulls) on concave ones, mean 0.47 s; the clusters 5-200 ms
+        (median 40 ms) with comparable hull volumes (session 28). They screen as well
+        (GF column with the prescreen: 1.98 cm with the clusters, session 29; 2.09 cm with
+        V-HACD, session 28; same 200 grasps, unpaired), but predict the true mesh's
+        outcome worse for the hold test: Table 1's hold column 1.33 -> 1.53 cm (paired
+        +0.20 +- 0.07; volume 2.76 -> 2.58 cm³), for 2.81 -> 2.57 s a grasp (session 29)
     hold_max_hulls : at most this many convex parts with ``hold_decomposition="clusters"``
     """
 
@@ -302,15 +308,16 @@ class GeneratorConfig:
     hold_max_depth_m: float = 0.01
     hold_shifts: int = 4
     hold_shift_m: float = 0.0015
-    hold_prescreen: int = 0
+    hold_prescreen: int | None = None
     hold_prescreen_faces: int = 900
     hold_gravity: tuple[float, float, float] = (0.0, 0.0, -9.8)
     hold_vhacd_resolution: int = 20_000
-    hold_decomposition: str = "vhacd"
+    hold_decomposition: str = "auto"
     hold_max_hulls: int = 32
 
 
 SAMPLERS = ("auto", "bank", "gaussian")
+DEFAULT_PRESCREEN = 8  # stored hands a bank draw screens without the hold test (hold_prescreen)
 ATTEMPT_STRIDE = 7_000_003
 """Seed offset between a grasp's hold-test attempts (Gaussian draws: seed + stride * a)."""
 
@@ -649,10 +656,20 @@ class Generator:
             taken.add(int(ok[pos]) // _FLIPS)
         return latents[[int(ok[pos])]]
 
+    def prescreen_count(self, hold_test: bool) -> int:
+        """How many stored hands a bank draw screens (``config.hold_prescreen``; None: 8
+        without the hold test, 0 with it); 0 or 1: no prescreen."""
+        value = self.config.hold_prescreen
+        if value is None:
+            return 0 if hold_test else DEFAULT_PRESCREEN
+        if int(value) < 0:
+            raise ValueError(f"hold_prescreen must be None or >= 0, got {value}")
+        return int(value)
+
     def _bank_prescreened(self, candidates: _BankCandidates, seed: int, attempt: int,
-                          score: Any) -> torch.Tensor:
+                          score: Any, screens: int) -> torch.Tensor:
         """:meth:`_bank_pick` with a physics pre-screen of the stored hands: from the
-        pick's position, the first of at most ``hold_prescreen`` eligible candidates whose
+        pick's position, the first of at most ``screens`` eligible candidates whose
         own stored hand, placed in its carried frame, holds the reconstructed object
         (``score(row)`` <= ``hold_max_cm``), else the one that moved it least. Costs one
         simulation per screened candidate and no decoding."""
@@ -660,7 +677,7 @@ class Generator:
         m = len(ok)
         start = _attempt_position(m, seed, attempt)
         best_row, best_score = int(ok[start]), np.inf
-        for j in range(min(m, max(1, int(self.config.hold_prescreen)))):
+        for j in range(min(m, max(1, screens))):
             row = int(ok[(start + j) % m])
             value = float(score(row))
             if value < best_score:
@@ -767,7 +784,8 @@ class Generator:
                 sdf_cache[0] = self.object_sdf(sdf_cloud, object_latent)
             return sdf_cache[0]
 
-        want_prescreen = int(cfg.hold_prescreen) > 1  # with or without the hold test
+        screens = self.prescreen_count(hold)
+        want_prescreen = screens > 1  # with or without the hold test
         with torch.no_grad():  # the bank's candidates are the request's, picks per seed
             bank = (self._bank_candidates(code, centred, obj_sdf, whole_hands=want_prescreen,
                                           gravity=hold_gravity)
@@ -794,7 +812,8 @@ class Generator:
         def draw(k: int, attempt: int) -> torch.Tensor:
             if bank is not None:
                 if prescreen:
-                    return self._bank_prescreened(bank, seed + k, attempt, stored_hand_score)
+                    return self._bank_prescreened(bank, seed + k, attempt, stored_hand_score,
+                                                  screens)
                 return self._bank_pick(bank, seed + k, attempt, taken)
             return self.draw_latent(code, centred, seed + k + ATTEMPT_STRIDE * attempt,
                                     obj_sdf)
@@ -808,7 +827,7 @@ class Generator:
               else contextlib.nullcontext("")) as tmp:
             try:
                 if prescreen:
-                    world = self._hold_world(cloud_sdf(), tmp, hold_gravity, timings)
+                    world = self._hold_world(cloud_sdf(), tmp, hold_gravity, timings, hold)
                 for attempt in range(attempts):
                     if not pending:
                         break
@@ -817,7 +836,8 @@ class Generator:
                     cands = self._decode_fit_refine(latents, [seed + k for k in pending],
                                                     bounds, refine, cloud_sdf, timings)
                     if hold and world is None and any(c is not None for c in cands):
-                        world = self._hold_world(cloud_sdf(), tmp, hold_gravity, timings)
+                        world = self._hold_world(cloud_sdf(), tmp, hold_gravity, timings,
+                                                 hold)
                     t = time.perf_counter()
                     retry = []
                     for k, cand in zip(pending, cands, strict=True):
@@ -972,9 +992,11 @@ class Generator:
         return float(np.mean([base, *shifted]))
 
     def _hold_world(self, cloud_sdf: CloudSDF, cache_dir: str, gravity: NDArray[np.float64],
-                    timings: dict[str, float]) -> Any:
+                    timings: dict[str, float], hold_test: bool = True) -> Any:
         """The hold test's pybullet world: the cloud's reconstructed surface, decomposed
-        into ``cache_dir`` (the call's own temporary directory); None without a surface."""
+        into ``cache_dir`` (the call's own temporary directory); None without a surface.
+        ``hold_test``: whether the hold test will use it (``hold_decomposition="auto"``
+        decomposes with V-HACD then, else with :func:`cluster_hulls`)."""
         from model.metrics.simulation import ObjectSimulation, VhacdParams, cluster_hulls
 
         t = time.perf_counter()
@@ -983,13 +1005,14 @@ class Generator:
         if len(faces):
             verts = verts.astype(np.float64)
             parts = None
-            if self.config.hold_decomposition == "clusters":
+            method = self.config.hold_decomposition
+            if method not in ("auto", "clusters", "vhacd"):
+                raise ValueError("hold_decomposition must be 'auto', 'clusters' or 'vhacd', "
+                                 f"got {method!r}")
+            if method == "clusters" or (method == "auto" and not hold_test):
                 parts = cluster_hulls(verts, faces, cloud_sdf.inside_points(),
                                       cloud_sdf.grid.spacing,
                                       max_hulls=int(self.config.hold_max_hulls))
-            elif self.config.hold_decomposition != "vhacd":
-                raise ValueError("hold_decomposition must be 'clusters' or 'vhacd', got "
-                                 f"{self.config.hold_decomposition!r}")
             world = ObjectSimulation(
                 verts, faces, gravity=tuple(float(g) for g in gravity), cache_dir=cache_dir,
                 vhacd_params=VhacdParams(resolution=int(self.config.hold_vhacd_resolution)),

@@ -336,3 +336,39 @@ def test_the_fit_follows_the_decoded_joint_head(analytic_generator: Generator,
     assert seen[0] is not None and seen[0].shape == (1, 21, 3)
     np.testing.assert_array_equal(seen[0][0], joints)
     assert seen[1] is None
+
+
+def test_hold_world_decomposes_with_vhacd_for_the_hold_test_and_clusters_for_the_prescreen(
+        analytic_generator: Generator, object_cloud: np.ndarray, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hold_decomposition="auto"`` gives the hold test's world V-HACD (no convex parts of
+    its own) and a prescreen-only world ``cluster_hulls``'s parts; the explicit settings
+    override both, and anything else is refused."""
+    import dataclasses
+
+    import model.metrics.simulation as simulation
+
+    seen: list[object] = []
+
+    class World:
+        def __init__(self, *args: object, convex_parts: object = None, **kwargs: object):
+            seen.append(convex_parts)
+
+    monkeypatch.setattr(simulation, "ObjectSimulation", World)
+    centre, centred, code, latent = analytic_generator.encode_object(object_cloud, 0)
+    sdf = analytic_generator.object_sdf(centred, latent)
+    gravity = np.array([0.0, 0.0, -9.8])
+    expect = {("auto", True): False, ("auto", False): True, ("vhacd", False): False,
+              ("clusters", True): True}
+    for (method, hold), clusters in expect.items():
+        gen = Generator(analytic_generator.net, {"config": {"data": {"object_points": 128}}},
+                        config=dataclasses.replace(analytic_generator.config,
+                                                   hold_decomposition=method))
+        seen.clear()
+        gen._hold_world(sdf, str(tmp_path), gravity, {}, hold)
+        assert len(seen) == 1 and (seen[0] is not None) == clusters, (method, hold)
+        if clusters:
+            assert 1 <= len(seen[0]) <= gen.config.hold_max_hulls
+    bad = Generator(analytic_generator.net, {}, config=GeneratorConfig(hold_decomposition="x"))
+    with pytest.raises(ValueError, match="hold_decomposition"):
+        bad._hold_world(sdf, str(tmp_path), gravity, {}, True)

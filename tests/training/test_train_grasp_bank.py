@@ -214,11 +214,11 @@ def test_prescreen_takes_the_first_stored_hand_that_holds_within_its_budget() ->
 
     # the second screened candidate holds: it is taken, the third is not simulated
     second = (start + 1) % 10
-    got = gen._bank_prescreened(bank, 4, 0, score({second}))
+    got = gen._bank_prescreened(bank, 4, 0, score({second}), 3)
     assert int(got[0, 0]) == second and calls == [start, second]
     # none of the three holds: the one that moved the object least, after 3 simulations
     calls.clear()
-    got = gen._bank_prescreened(bank, 4, 0, score(set()))
+    got = gen._bank_prescreened(bank, 4, 0, score(set()), 3)
     assert len(calls) == 3 and int(got[0, 0]) == (start + 2) % 10
     # attempt 1 starts a quarter of the list on
     assert _attempt_position(10, 4, 1) == (start + 2) % 10
@@ -348,7 +348,8 @@ def test_prescreen_runs_without_the_hold_test(monkeypatch: pytest.MonkeyPatch) -
     """``hold_prescreen`` > 1 screens the stored hands in the cloud's physics world even
     when the hold test is off (the GF column's draws), and decodes the first that holds;
     at 0 no world is built. Either way, without the hold test no grasp is redrawn. The
-    screen simulates the hand's coarse mesh (``hold_prescreen_faces``)."""
+    screen simulates the hand's coarse mesh (``hold_prescreen_faces``). The default (None)
+    screens 8 without the hold test and none with it."""
     from types import SimpleNamespace
 
     from model.pipeline.generator import _attempt_position, _BankCandidates
@@ -381,7 +382,11 @@ def test_prescreen_runs_without_the_hold_test(monkeypatch: pytest.MonkeyPatch) -
         decoded.append(latents.clone())
         return [None] * len(latents)
 
-    for screens in (4, 0):
+    assert Generator(net, {}).prescreen_count(hold_test=False) == 8
+    assert Generator(net, {}).prescreen_count(hold_test=True) == 0
+    with pytest.raises(ValueError, match="hold_prescreen"):
+        Generator(net, {}, config=GeneratorConfig(hold_prescreen=-1)).prescreen_count(False)
+    for screens in (4, 0, None):
         gen = Generator(net, {}, config=GeneratorConfig(hold_prescreen=screens, frame_tries=1))
         monkeypatch.setattr(gen, "_bank_candidates", lambda *a, **k: bank)
         monkeypatch.setattr(gen, "_hold_world", lambda *a: World())
@@ -390,7 +395,7 @@ def test_prescreen_runs_without_the_hold_test(monkeypatch: pytest.MonkeyPatch) -
         decoded.clear()
         out = gen.run(pts, num_grasps=1, seed=0, refine=False, hold_test=False)
         assert len(decoded) == 1  # one attempt: no hold test, no redraw
-        if screens:
+        if screens != 0:
             assert simulated == [start, (start + 1) % rows, holding]
             assert int(decoded[0][0, 0]) == holding and out.result.timings["hold"] >= 0.0
         else:
