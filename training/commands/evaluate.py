@@ -51,7 +51,8 @@ def evaluate(
              "gaussian.")] = "auto",
     hold: Annotated[bool, typer.Option(
         help="Run the generator's physics hold test and add its column (GF + refinement + "
-             "hold test); the GF columns then hold each grasp's first attempt.")] = True,
+             "hold test); the GF columns are always the generator without it (its draws, "
+             "screened by default: GeneratorConfig.hold_prescreen).")] = True,
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="GeneratorConfig override FIELD=VALUE or refine.FIELD=VALUE (YAML "
                       "value), e.g. --set refine.grip_depth_m=0.002; repeatable.")] = None,
