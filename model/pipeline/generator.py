@@ -249,6 +249,12 @@ class GeneratorConfig:
         column with ``hold_prescreen=8`` read 2.09 cm at 900 faces against 1.90 cm with
         the full hand (paired +0.19 +- 0.13) and 2.35 cm without the prescreen (-0.27 +-
         0.11). The hold test itself always simulates the full fitted hand
+    hold_test_faces : the hold test simulates each fitted hand decimated to at most this
+        many faces (``HandModel.coarse_mesh``), 0 (the default): the full hand. Session 29,
+        Table 1's hold column (200 test grasps, paired against 0): 900 faces 1.33 -> 1.52
+        cm (+0.20 +- 0.09), volume 2.76 -> 2.52 cm³, the hold stage 5.1 -> 2.3 s an
+        object (2.81 -> 2.34 s a grasp); 400 faces 1.64 cm (+0.31 +- 0.11), 2.11 s a grasp.
+        A cheaper but noisier test: off by default
     hold_vhacd_resolution : V-HACD voxel budget of the reconstructed surface (the
         evaluation uses 100,000 on true meshes; 20,000 took 0.6 s instead of 4.4 s on a
         bowl's 15,000-face cloud surface)
@@ -310,6 +316,7 @@ class GeneratorConfig:
     hold_shift_m: float = 0.0015
     hold_prescreen: int | None = None
     hold_prescreen_faces: int = 900
+    hold_test_faces: int = 0
     hold_gravity: tuple[float, float, float] = (0.0, 0.0, -9.8)
     hold_vhacd_resolution: int = 20_000
     hold_decomposition: str = "auto"
@@ -801,6 +808,9 @@ class Generator:
                                     if int(cfg.hold_prescreen_faces) > 0
                                     else (slice(None), faces))
 
+        test_ids, test_faces = (self.hand.coarse_mesh(int(cfg.hold_test_faces))
+                                if int(cfg.hold_test_faces) > 0 else (slice(None), faces))
+
         def stored_hand_score(row: int) -> float:
             if row not in screened:
                 t = time.perf_counter()
@@ -844,8 +854,8 @@ class Generator:
                         tries[k] += 1
                         if hold and cand is not None and world is not None:
                             cand.hold_cm = self._hold_score(
-                                world, cand.vertices.numpy().astype(np.float64), faces,
-                                hold_gravity)
+                                world, cand.vertices.numpy().astype(np.float64)[test_ids],
+                                test_faces, hold_gravity)
                             with torch.no_grad():
                                 sdf_min = float(cloud_sdf()(cand.vertices[None].float()).min())
                             cand.sunk = -sdf_min > cfg.hold_max_depth_m

@@ -372,3 +372,39 @@ def test_hold_world_decomposes_with_vhacd_for_the_hold_test_and_clusters_for_the
     bad = Generator(analytic_generator.net, {}, config=GeneratorConfig(hold_decomposition="x"))
     with pytest.raises(ValueError, match="hold_decomposition"):
         bad._hold_world(sdf, str(tmp_path), gravity, {}, True)
+
+
+def test_hold_test_simulates_the_coarse_hand_when_asked(
+        analytic_net: torch.nn.Module, object_cloud: np.ndarray,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hold_test_faces`` > 0 hands the hold test's world the fitted hand's coarse mesh
+    (``HandModel.coarse_mesh``: the same hand on a vertex subset); 0 the full hand."""
+    from types import SimpleNamespace
+
+    import model.metrics.simulation as simulation
+
+    shapes: list[tuple[int, int]] = []
+
+    class World:
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            pass
+
+        def displacement(self, hand: np.ndarray, faces: np.ndarray) -> SimpleNamespace:
+            assert faces.max() < len(hand)
+            shapes.append((len(hand), len(faces)))
+            return SimpleNamespace(displacement_cm=0.5)
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(simulation, "ObjectSimulation", World)
+    for faces in (0, 900):
+        cfg = GeneratorConfig(bf16=False, resolution=96, hold_test=True, hold_attempts=2,
+                              hold_test_faces=faces)
+        gen = Generator(analytic_net, {"config": {"data": {"object_points": 128}}}, config=cfg)
+        shapes.clear()
+        res = gen.generate(object_cloud, num_grasps=1, seed=5, refine=False)
+        assert res.grasps[0].hold_cm == 0.5 and res.grasps[0].attempts == 1
+        ids, coarse = gen.hand.coarse_mesh(faces) if faces else (
+            np.arange(gen.hand.num_vertices), np.asarray(gen.hand.faces))
+        assert shapes and set(shapes) == {(len(ids), len(coarse))}
