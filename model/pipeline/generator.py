@@ -324,6 +324,7 @@ class GeneratorConfig:
 
 
 SAMPLERS = ("auto", "bank", "gaussian")
+HOLD_DECOMPOSITIONS = ("auto", "clusters", "vhacd")
 DEFAULT_PRESCREEN = 8  # stored hands a bank draw screens without the hold test (hold_prescreen)
 ATTEMPT_STRIDE = 7_000_003
 """Seed offset between a grasp's hold-test attempts (Gaussian draws: seed + stride * a)."""
@@ -404,6 +405,13 @@ class Generator:
             raise ValueError(f"hold_attempts must be >= 1, got {self.config.hold_attempts}")
         if int(self.config.hold_shifts) not in (0, 2, 4):
             raise ValueError(f"hold_shifts must be 0, 2 or 4, got {self.config.hold_shifts}")
+        if self.config.hold_prescreen is not None and int(self.config.hold_prescreen) < 0:
+            raise ValueError(f"hold_prescreen must be None or >= 0, got "
+                             f"{self.config.hold_prescreen}")
+        if self.config.hold_decomposition not in HOLD_DECOMPOSITIONS:
+            raise ValueError(f"hold_decomposition must be one of "
+                             f"{', '.join(HOLD_DECOMPOSITIONS)}, got "
+                             f"{self.config.hold_decomposition!r}")
         if self.config.sampler == "bank" and not getattr(self.net, "has_bank", False):
             raise ValueError("this checkpoint has no grasp bank (graspfield fit-prior --bank)")
         data_cfg = (self.metadata.get("config") or {}).get("data", {})
@@ -669,9 +677,14 @@ class Generator:
         value = self.config.hold_prescreen
         if value is None:
             return 0 if hold_test else DEFAULT_PRESCREEN
-        if int(value) < 0:
-            raise ValueError(f"hold_prescreen must be None or >= 0, got {value}")
         return int(value)
+
+    def _simulated_hand(self, max_faces: int) -> tuple[Any, NDArray[np.int64]]:
+        """(vertex rows, faces) of the hand a physics test simulates: the coarse mesh of
+        at most ``max_faces`` faces (``HandModel.coarse_mesh``), or for 0 the full hand."""
+        if int(max_faces) > 0:
+            return self.hand.coarse_mesh(int(max_faces))
+        return slice(None), np.asarray(self.hand.faces)
 
     def _bank_prescreened(self, candidates: _BankCandidates, seed: int, attempt: int,
                           score: Any, screens: int) -> torch.Tensor:
@@ -798,18 +811,15 @@ class Generator:
                                           gravity=hold_gravity)
                     if self.sampler == "bank" else None)
         timings["encode"] = time.perf_counter() - t0
-        faces = np.asarray(self.hand.faces)
         world: Any = None
         screened: dict[int, float] = {}  # bank row -> its stored hand's displacement (cm)
         taken: set[int] | None = set() if hold else None  # bank sources drawn (retries skip)
         prescreen = want_prescreen and bank is not None and bank.hands_m is not None
 
-        screen_ids, screen_faces = (self.hand.coarse_mesh(int(cfg.hold_prescreen_faces))
-                                    if int(cfg.hold_prescreen_faces) > 0
-                                    else (slice(None), faces))
-
-        test_ids, test_faces = (self.hand.coarse_mesh(int(cfg.hold_test_faces))
-                                if int(cfg.hold_test_faces) > 0 else (slice(None), faces))
+        screen_ids, screen_faces = (self._simulated_hand(cfg.hold_prescreen_faces)
+                                    if prescreen else (None, None))
+        test_ids, test_faces = (self._simulated_hand(cfg.hold_test_faces) if hold
+                                else (None, None))
 
         def stored_hand_score(row: int) -> float:
             if row not in screened:
@@ -1016,9 +1026,6 @@ class Generator:
             verts = verts.astype(np.float64)
             parts = None
             method = self.config.hold_decomposition
-            if method not in ("auto", "clusters", "vhacd"):
-                raise ValueError("hold_decomposition must be 'auto', 'clusters' or 'vhacd', "
-                                 f"got {method!r}")
             if method == "clusters" or (method == "auto" and not hold_test):
                 parts = cluster_hulls(verts, faces, cloud_sdf.inside_points(),
                                       cloud_sdf.grid.spacing,

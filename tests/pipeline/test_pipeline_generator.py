@@ -343,7 +343,7 @@ def test_hold_world_decomposes_with_vhacd_for_the_hold_test_and_clusters_for_the
         monkeypatch: pytest.MonkeyPatch) -> None:
     """``hold_decomposition="auto"`` gives the hold test's world V-HACD (no convex parts of
     its own) and a prescreen-only world ``cluster_hulls``'s parts; the explicit settings
-    override both, and anything else is refused."""
+    override both, and the Generator refuses anything else."""
     import dataclasses
 
     import model.metrics.simulation as simulation
@@ -369,9 +369,8 @@ def test_hold_world_decomposes_with_vhacd_for_the_hold_test_and_clusters_for_the
         assert len(seen) == 1 and (seen[0] is not None) == clusters, (method, hold)
         if clusters:
             assert 1 <= len(seen[0]) <= gen.config.hold_max_hulls
-    bad = Generator(analytic_generator.net, {}, config=GeneratorConfig(hold_decomposition="x"))
     with pytest.raises(ValueError, match="hold_decomposition"):
-        bad._hold_world(sdf, str(tmp_path), gravity, {}, True)
+        Generator(analytic_generator.net, {}, config=GeneratorConfig(hold_decomposition="x"))
 
 
 def test_hold_test_simulates_the_coarse_hand_when_asked(
