@@ -10,6 +10,10 @@ grasp took 14-17 s against 66-75 s (one thread, next to a dataset build). Hence 
 
 ``GF_BF16`` in the environment overrides the detection: ``1`` forces bfloat16, ``0`` float32,
 ``auto`` (or unset) detects.
+
+Where bfloat16 is not native, the grasp generator's decoder runs its hidden layers as dynamic
+int8 matmuls instead (``GeneratorConfig.int8=None``, :func:`resolve_int8`): on that AVX2 CPU
+~1.3x float32's queries per second. ``GF_INT8`` overrides it as ``GF_BF16`` does.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ from typing import Any, TypeVar
 
 import torch
 
-__all__ = ["cpu_flags", "native_bf16", "resolve_bf16", "torch_threads", "with_precision"]
+__all__ = ["cpu_flags", "native_bf16", "resolve_bf16", "resolve_int8", "torch_threads",
+           "with_precision"]
 
 _Config = TypeVar("_Config")
 
@@ -72,25 +77,61 @@ def resolve_bf16(requested: bool | None, device: str | torch.device = "cpu") -> 
     """
     if requested is not None:
         return bool(requested)
-    env = os.environ.get("GF_BF16", "auto").strip().lower()
+    env = _env_switch("GF_BF16")
+    return native_bf16(device) if env is None else env
+
+
+def _env_switch(name: str) -> bool | None:
+    """The environment variable ``name`` as a switch: True (``1``), False (``0``) or None
+    (``auto`` or unset); anything else raises ValueError."""
+    env = os.environ.get(name, "auto").strip().lower()
     if env in ("1", "true", "yes"):
         return True
     if env in ("0", "false", "no"):
         return False
     if env not in ("", "auto"):
-        raise ValueError(f"GF_BF16 must be 0, 1 or auto, got {env!r}")
-    return native_bf16(device)
+        raise ValueError(f"{name} must be 0, 1 or auto, got {env!r}")
+    return None
+
+
+def resolve_int8(requested: bool | None, bf16: bool, device: str | torch.device = "cpu"
+                 ) -> bool:
+    """Whether the decoder's hidden layers run as int8 matmuls: ``requested`` when it is a
+    bool, else ``GF_INT8`` (``1`` / ``0``) when set, else on a CPU where bfloat16 is off
+    (``bf16`` false) and the CPU is x86 (fbgemm's int8 kernels). The evaluator falls back
+    to float32 where this torch lacks them (``model.pipeline.field.int8_available``).
+
+    Raises
+    ------
+    ValueError
+        ``GF_INT8`` is set to anything but ``0``, ``1`` or ``auto``.
+    """
+    if requested is not None:
+        return bool(requested)
+    env = _env_switch("GF_INT8")
+    if env is not None:
+        return env
+    if bf16 or torch.device(device).type != "cpu":
+        return False
+    return platform.machine().lower() in ("x86_64", "amd64", "x86", "i686")
 
 
 def with_precision(config: _Config, net: torch.nn.Module) -> _Config:
-    """``config`` (a dataclass with a ``bf16: bool | None`` field, e.g. ``GeneratorConfig``)
-    with ``bf16=None`` resolved for the device of ``net``'s weights (:func:`resolve_bf16`):
-    a copy; the caller's object is never changed. A bool is kept as given."""
-    if getattr(config, "bf16", None) is not None:
-        return config
+    """``config`` (a dataclass with a ``bf16: bool | None`` field, e.g. ``GeneratorConfig``,
+    and optionally an ``int8: bool | None`` one) with ``None`` resolved for the device of
+    ``net``'s weights (:func:`resolve_bf16`, then :func:`resolve_int8`): a copy; the
+    caller's object is never changed. A bool is kept as given."""
     param: Any = next(iter(net.parameters()), None)
     device = param.device if param is not None else torch.device("cpu")
-    return dataclasses.replace(config, bf16=resolve_bf16(None, device))  # type: ignore[type-var]
+    changes: dict[str, bool] = {}
+    bf16 = getattr(config, "bf16", None)
+    if bf16 is None:
+        bf16 = changes["bf16"] = resolve_bf16(None, device)
+    if hasattr(config, "int8") and getattr(config, "int8", False) is None:
+        changes["int8"] = resolve_int8(None, bool(bf16), device)
+    if not changes:
+        return config
+    return dataclasses.replace(config, **changes)  # type: ignore[type-var]
 
 
 @contextlib.contextmanager

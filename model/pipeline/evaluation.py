@@ -342,19 +342,41 @@ def save_report(report: dict[str, Any], out: str | Path, stem: str = "eval") -> 
 
 # ---------------------------------------------------------------------- bench
 def benchmark_meshing(generator: Any, clouds: Iterable[ArrayLike], num_grasps: int = 1,
-                      seed: int = 0) -> dict[str, Any]:
-    """The paper's dense two-stage 128³ meshing vs ours on the same latents.
+                      seed: int = 0, resolution: int = 128,
+                      ours_resolutions: Sequence[int] | None = None) -> dict[str, Any]:
+    """The paper's dense two-stage meshing vs ours on the same latents.
 
-    Dense: fp32, scene box [-1, 1]³ (the paper). Ours: adaptive, bf16, box around the
-    object (hand-frame fields: the box the latent's wrist frame puts the hand in).
-    Returns queries and seconds per mode, the speed-ups and the Chamfer (cm²)
-    between the two hand meshes (metres).
+    Dense (the paper): fp32, two ``resolution``³ grids, the first over the scene box
+    [-1, 1]³, each point decoded by the network's own forward pass (the latent
+    concatenated to every query point, as the paper's DeepSDF-style code evaluates it).
+    The same grids are also timed with our per-latent evaluator (the latent's share of the
+    first and skip layers computed once: :class:`~model.pipeline.field.LatentField`), which
+    gives the same values (to ~1e-8) and isolates the meshing's own gain. Ours: the
+    generator's meshing (adaptive, its precision), in the box around the object
+    (hand-frame fields: the box the latent's wrist frame puts the hand in), with a second
+    stage of each of ``ours_resolutions`` grid points per axis (default: ``resolution``).
+
+    Returns ``rows`` (one per latent and resolution of ours) and ``ours``, one summary per
+    resolution: queries and seconds of both, ``query_ratio``, ``speedup`` (against the
+    paper's evaluation), ``speedup_same_evaluator`` and the Chamfer (cm², mean and max)
+    between the dense mesh and ours (metres). The first resolution's summary is repeated at
+    the top level.
     """
     from model.metrics.reconstruction import chamfer_distance_cm2
-    from model.pipeline.field import hand_frame_bounds
+    from model.pipeline.field import (
+        LatentField,
+        extract_hand_mesh,
+        hand_frame_bounds,
+        int8_available,
+    )
 
+    resolutions = [int(r) for r in (ours_resolutions or [resolution])]
+    if any(r < 2 for r in resolutions) or resolution < 2:
+        raise ValueError(f"resolutions must be at least 2, got {resolution} and {resolutions}")
     rows = []
     cfg = generator.config
+    scene = (np.full(3, -1.0), np.full(3, 1.0))
+    level = float(cfg.hand_level_m) * GF_SCALE
     for i, cloud in enumerate(clouds):
         _, centred, enc = generator.prepare_object(cloud, seed + i)
         with torch.no_grad():
@@ -362,27 +384,42 @@ def benchmark_meshing(generator: Any, clouds: Iterable[ArrayLike], num_grasps: i
         for k in range(num_grasps):
             with torch.no_grad():
                 latent = generator.net.sample_latent(code, 1, seed + i * 1000 + k)[0]
-            bf16 = cfg.bf16
-            cfg.bf16 = False
-            dense = generator.decode_grasp(latent, (np.full(3, -1.0), np.full(3, 1.0)), 0, "dense")
-            cfg.bf16 = bf16
-            ours = generator.decode_grasp(
-                latent, hand_frame_bounds(generator.net, latent, _bounds(centred)), 0, "adaptive")
-            dense_s, ours_s = dense.mesh_seconds, ours.mesh_seconds
-            chamfer = (chamfer_distance_cm2(dense.vertices_m, ours.vertices_m)
-                       if len(dense.vertices_m) and len(ours.vertices_m) else float("nan"))
-            rows.append({"object": i, "grasp": k, "dense_queries": dense.num_queries,
-                         "adaptive_queries": ours.num_queries, "dense_s": dense_s,
-                         "adaptive_s": ours_s, "chamfer_cm2": chamfer})
-    dq = sum(r["dense_queries"] for r in rows)
-    aq = sum(r["adaptive_queries"] for r in rows)
-    ds = sum(r["dense_s"] for r in rows)
-    as_ = sum(r["adaptive_s"] for r in rows)
-    chamfers = [r["chamfer_cm2"] for r in rows if math.isfinite(r["chamfer_cm2"])]
-    return {"rows": rows, "dense_queries": dq, "adaptive_queries": aq,
-            "query_ratio": dq / max(aq, 1), "dense_s": ds, "adaptive_s": as_,
-            "speedup": ds / max(as_, 1e-9),
-            "chamfer_cm2_mean": float(np.mean(chamfers)) if chamfers else None}
+            dense = {}
+            for name, fast in (("paper", False), ("evaluator", True)):
+                lf = LatentField(generator.net, latent, cfg.chunk_size, bf16=False, fast=fast)
+                dense[name] = extract_hand_mesh(lf, scene, mode="dense", resolution=resolution,
+                                                level=level)
+            dense_m = dense["paper"].vertices / GF_SCALE
+            box = hand_frame_bounds(generator.net, latent, _bounds(centred))
+            for res in resolutions:
+                ours = generator.decode_grasp(latent, box, 0, "adaptive", resolution=res)
+                chamfer = (chamfer_distance_cm2(dense_m, ours.vertices_m)
+                           if len(dense_m) and len(ours.vertices_m) else float("nan"))
+                rows.append({"object": i, "grasp": k, "resolution": res,
+                             "dense_queries": dense["paper"].num_queries,
+                             "adaptive_queries": ours.num_queries,
+                             "dense_s": dense["paper"].timings["total"],
+                             "dense_evaluator_s": dense["evaluator"].timings["total"],
+                             "adaptive_s": ours.mesh_seconds, "chamfer_cm2": chamfer})
+    summaries = []
+    for res in resolutions:
+        sel = [r for r in rows if r["resolution"] == res]
+        dq = sum(r["dense_queries"] for r in sel)
+        aq = sum(r["adaptive_queries"] for r in sel)
+        ds = sum(r["dense_s"] for r in sel)
+        de = sum(r["dense_evaluator_s"] for r in sel)
+        as_ = sum(r["adaptive_s"] for r in sel)
+        chamfers = [r["chamfer_cm2"] for r in sel if math.isfinite(r["chamfer_cm2"])]
+        summaries.append({
+            "adaptive_resolution": res, "dense_queries": dq, "adaptive_queries": aq,
+            "query_ratio": dq / max(aq, 1), "dense_s": ds, "dense_evaluator_s": de,
+            "adaptive_s": as_, "speedup": ds / max(as_, 1e-9),
+            "speedup_same_evaluator": de / max(as_, 1e-9),
+            "chamfer_cm2_mean": float(np.mean(chamfers)) if chamfers else None,
+            "chamfer_cm2_max": float(np.max(chamfers)) if chamfers else None})
+    return {"rows": rows, "dense_resolution": int(resolution), "bf16": bool(cfg.bf16),
+            "int8": bool(getattr(cfg, "int8", False)) and not cfg.bf16 and int8_available(),
+            "ours": summaries, **summaries[0]}
 
 
 def _bounds(centred_m: NDArray[np.float64]) -> tuple[NDArray, NDArray]:

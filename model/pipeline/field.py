@@ -12,9 +12,11 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import warnings
+import weakref
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -76,7 +78,8 @@ class _BranchEvaluator:
     4.1e-4 GF units (autocast: 3.0-4.0e-4).
     """
 
-    def __init__(self, branch: torch.nn.Module, latent: torch.Tensor, bf16: bool) -> None:
+    def __init__(self, branch: torch.nn.Module, latent: torch.Tensor, bf16: bool,
+                 int8: bool = False) -> None:
         self.branch = branch
         self.bf16 = bf16
         d = latent.shape[-1]
@@ -98,6 +101,9 @@ class _BranchEvaluator:
                 self.skip_const = (z @ ws[:, hidden:hidden + d].T
                                    + self.weights[self.skip][1].float())
                 self.both_xyz = torch.cat([self.first_xyz, self.skip_xyz], dim=1).contiguous()
+            # int8 hidden layers (fp32 path only): prepacked once per weights version.
+            self.int8 = (_int8_weights(branch, self.skip)
+                         if int8 and not bf16 and int8_available() else None)
             # Skeleton-aware part head (``part_joints``): the latent's joints, once.
             self.joints = (branch.predict_joints(z).float()
                            if getattr(branch, "joint_head", None) is not None else None)
@@ -169,6 +175,8 @@ class _BranchEvaluator:
         # Both fp32 matmuls of the point features (first layer and skip layer) in one.
         xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
         x = torch.relu_(xyz[:, :width] + self.first_const)
+        if self.int8 is not None:
+            return self._int8_rest(x, xyz, points, want_joint_parts)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             for i in range(1, len(self.weights)):
                 w, b = self.weights[i]
@@ -183,6 +191,28 @@ class _BranchEvaluator:
             else:
                 logits = (None if self.branch.part_head is None
                           else self.branch.part_head(x).float())
+        return sdf, logits
+
+    def _int8_rest(self, x: torch.Tensor, xyz: torch.Tensor, points: torch.Tensor,
+                   want_joint_parts: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The hidden layers after the first as int8 matmuls (:func:`_int8_weights`), from
+        the first layer's fp32 output ``x`` (Q, width) and the point features' fp32 share
+        of the first and skip layers ``xyz``; the heads stay fp32."""
+        assert self.int8 is not None
+        width = self.first_xyz.shape[1]
+        q = torch.ops.quantized
+        for i in range(1, len(self.weights)):
+            packed = self.int8[i]
+            if i == self.skip:
+                pre = q.linear_dynamic(x, packed, True)
+                x = torch.relu_(pre + xyz[:, width:] + self.skip_const)
+            else:
+                x = q.linear_relu_dynamic(x, packed, True)
+        sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x))
+        if self.joints is not None:
+            logits = self._joint_parts(x, points) if want_joint_parts else None
+        else:
+            logits = None if self.branch.part_head is None else self.branch.part_head(x)
         return sdf, logits
 
     def _joint_parts(self, hidden: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
@@ -215,6 +245,73 @@ class _BranchEvaluator:
             h = parts.to(torch.bfloat16).relu_()
             parts = torch.nn.functional.linear(h, *self.part_tail).float()
         return sdf, parts, x
+
+
+_INT8_CACHE: weakref.WeakKeyDictionary[torch.nn.Module, tuple[tuple[int, ...], dict[int, Any]]]
+_INT8_CACHE = weakref.WeakKeyDictionary()
+
+
+def _int8_weights(branch: torch.nn.Module, skip: int) -> dict[int, Any]:
+    """The hidden layers of ``branch`` (all but the first) as fbgemm int8 linear layers:
+    {layer index: packed weights}.
+
+    Weights are quantised per output channel (symmetric, int8); activations are quantised
+    per call by the dynamic int8 linear (uint8, the chunk's range) and the products come
+    back in fp32, which the caller adds and clamps as in the fp32 path. The skip layer packs
+    only its hidden-feature columns (its latent and point shares stay fp32, computed
+    outside). Packed once per branch and weights version (the parameters' in-place update
+    counters), so a network being trained is re-packed after each step it is evaluated at.
+    Packing the bundled decoder takes ~16 ms.
+    """
+    versions = tuple(int(p._version) for p in branch.parameters())
+    hit = _INT8_CACHE.get(branch)
+    if hit is not None and hit[0] == versions:
+        return hit[1]
+    in_dim = int(branch.layers[0].weight.shape[1])
+    packed: dict[int, Any] = {}
+    with torch.no_grad(), warnings.catch_warnings():
+        # The quantised-tensor API warns that it is deprecated (torch 2.13 still ships it;
+        # int8_available() falls back to fp32 where it is gone).
+        warnings.simplefilter("ignore", UserWarning)
+        for i, layer in enumerate(branch.layers):
+            if i == 0:
+                continue
+            w = layer.weight.detach().float()
+            bias = None if i == skip else layer.bias.detach().float()
+            if i == skip:
+                w = w[:, :w.shape[1] - in_dim]
+            packed[i] = _pack_int8(w, bias)
+    _INT8_CACHE[branch] = (versions, packed)
+    return packed
+
+
+def _pack_int8(weight: torch.Tensor, bias: torch.Tensor | None) -> Any:
+    """fbgemm's packed form of a linear layer's fp32 weight (out, in), quantised per
+    output channel to int8 (symmetric), with its fp32 bias (out,) or None."""
+    w = weight.float().contiguous()
+    scale = (w.abs().amax(dim=1) / 127.0).clamp_min(1e-12).double()
+    qw = torch.quantize_per_channel(w, scale, torch.zeros(len(w), dtype=torch.long), 0,
+                                    torch.qint8)
+    return torch.ops.quantized.linear_prepack(qw, bias)
+
+
+@functools.cache
+def int8_available() -> bool:
+    """Whether this torch build runs the dynamic int8 linear on this CPU (checked once
+    against fp32 ``linear`` + ``relu``); the evaluator stays fp32 without it."""
+    if torch.backends.quantized.engine not in ("x86", "fbgemm"):
+        return False
+    try:
+        g = torch.Generator().manual_seed(0)
+        w, b, x = (torch.randn(*shape, generator=g) for shape in ((32, 64), (32,), (16, 64)))
+        x = x.abs()
+        ref = torch.nn.functional.linear(x, w, b).relu()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            out = torch.ops.quantized.linear_relu_dynamic(x, _pack_int8(w, b), True)
+        return bool(torch.allclose(out, ref, atol=0.05 * float(ref.abs().max()), rtol=0.0))
+    except (AttributeError, RuntimeError, NotImplementedError):
+        return False
 
 
 def _fused_linear_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor
@@ -269,7 +366,7 @@ def latent_hand_joints(net: torch.nn.Module, latent: torch.Tensor) -> torch.Tens
     return local[0].float() @ rot.T + wrist
 
 
-def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
+def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool, int8: bool = False
                   ) -> Callable[..., dict[str, torch.Tensor]] | None:
     """A per-latent evaluator for the project's decoders, or None for other networks."""
     decoder = getattr(net, "decoder", None)
@@ -284,7 +381,7 @@ def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
         return torch.cat([points, (points - frame[1]) @ frame[0]], dim=1)
 
     if hasattr(decoder, "branch") and hasattr(decoder.branch, "layers"):
-        branch = _BranchEvaluator(decoder.branch, latent, bf16)
+        branch = _BranchEvaluator(decoder.branch, latent, bf16, int8)
 
         def one(points: torch.Tensor, want_parts: bool = True) -> dict[str, torch.Tensor]:
             sdf, parts = branch(with_local(points), want_parts)
@@ -295,8 +392,8 @@ def _fast_decoder(net: torch.nn.Module, latent: torch.Tensor, bf16: bool
 
         return one
     if hasattr(decoder, "hand") and hasattr(decoder, "object"):
-        hand = _BranchEvaluator(decoder.hand, latent, bf16)
-        obj = _BranchEvaluator(decoder.object, latent, bf16)
+        hand = _BranchEvaluator(decoder.hand, latent, bf16, int8)
+        obj = _BranchEvaluator(decoder.object, latent, bf16, int8)
 
         def two(points: torch.Tensor, want_parts: bool = True) -> dict[str, torch.Tensor]:
             hand_sdf, parts = hand(with_local(points), want_parts)
@@ -342,10 +439,17 @@ class LatentField:
     fast : bool
         Use the per-latent evaluator (:class:`_BranchEvaluator`) for the project's
         decoders: latent matmuls done once, query coordinates kept in fp32.
+    int8 : bool
+        With ``fast`` and without ``bf16``: the hidden layers after the first as dynamic
+        int8 matmuls (:func:`_int8_weights`; fp32 where :func:`int8_available` says this
+        torch cannot). On a 2-core AVX2 CPU without native bfloat16 ~1.3x fp32's queries
+        per second; hand SDF within ~2e-3 GF units (0.6 mm) of fp32 (docs/PIPELINE.md,
+        "int8 decoder").
     """
 
     def __init__(self, net: torch.nn.Module, latent: torch.Tensor,
-                 chunk_size: int = DEFAULT_CHUNK, bf16: bool = True, fast: bool = True) -> None:
+                 chunk_size: int = DEFAULT_CHUNK, bf16: bool = True, fast: bool = True,
+                 int8: bool = False) -> None:
         self.net = net
         self.latent = latent.reshape(1, -1).float()
         self.chunk_size = int(chunk_size)
@@ -355,7 +459,7 @@ class LatentField:
         self._memo: dict[bytes, dict[str, torch.Tensor]] = {}
         self._memo_points = 0
         with torch.no_grad():
-            self._fast = _fast_decoder(net, self.latent, self.bf16) if fast else None
+            self._fast = _fast_decoder(net, self.latent, self.bf16, int8) if fast else None
             self._hand_box = _local_hand_box(net, self.latent)
 
     def _decode(self, points: torch.Tensor, parts: bool = True) -> dict[str, torch.Tensor]:

@@ -142,6 +142,13 @@ class GeneratorConfig:
     bf16 : bfloat16 for the decoder; None (the default): where the hardware computes it
         natively, float32 elsewhere (:func:`model.runtime.resolve_bf16`; emulated bfloat16
         made a grasp 4-5x slower on an AVX2-only CPU)
+    int8 : the decoder's hidden layers as dynamic int8 matmuls (fp32 path only; see
+        ``LatentField``); None (the default): where bfloat16 is off on an x86 CPU
+        (:func:`model.runtime.resolve_int8`, ``GF_INT8`` overrides). Session 30, 2-core AVX2
+        EPYC: decode + mesh 0.50 -> 0.43 s, one grasp paired -0.06 to -0.10 s; Table 1 (200
+        test grasps, paired against fp32) GF simulation 1.98 -> 1.83 cm (-0.16 +- 0.12),
+        GF + refinement 1.96 -> 1.77, hold test 1.33 -> 1.44 (+0.11 +- 0.08), all within
+        noise; refined depth 0.34 -> 0.36 cm (docs/PIPELINE.md, "int8 decoder")
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
         the very mesh of 1.0 (same vertices, same Chamfer to the dense mesh) on six test
@@ -295,6 +302,7 @@ class GeneratorConfig:
     palm_reach_m: float = 0.05
     frame_max_depth_m: float = 0.01
     bf16: bool | None = None
+    int8: bool | None = None
     chunk_size: int = 4096
     lipschitz: float = 0.25
     hand_level_m: float = 0.0
@@ -456,7 +464,8 @@ class Generator:
                        "object_points": self.num_object_points,
                        "training_steps": meta.get("training_steps"),
                        "mode": self.config.mode, "resolution": self.config.resolution,
-                       "bf16": self.config.bf16, "sampler": self.sampler},
+                       "bf16": self.config.bf16, "int8": self.config.int8,
+                       "sampler": self.sampler},
             "evaluation": meta.get("evaluation", {}),
         }
 
@@ -707,12 +716,13 @@ class Generator:
         return latents[[best_row]]
 
     def decode_grasp(self, latent: torch.Tensor, bounds: tuple[NDArray, NDArray], seed: int,
-                     mode: str | None = None) -> _Decoded:
-        """Mesh one latent's hand surface (object-centric metres) with part labels."""
+                     mode: str | None = None, resolution: int | None = None) -> _Decoded:
+        """Mesh one latent's hand surface (object-centric metres) with part labels
+        (``mode`` and ``resolution``: None takes the config's)."""
         cfg = self.config
-        lf = LatentField(self.net, latent, cfg.chunk_size, cfg.bf16)
+        lf = LatentField(self.net, latent, cfg.chunk_size, cfg.bf16, int8=bool(cfg.int8))
         mesh = extract_hand_mesh(lf, bounds, mode=mode or cfg.mode,  # type: ignore[arg-type]
-                                 resolution=cfg.resolution,
+                                 resolution=resolution or cfg.resolution,
                                  initial_resolution=cfg.initial_resolution,
                                  lipschitz=cfg.lipschitz,
                                  first_stage_resolution=cfg.first_stage_resolution,
@@ -730,7 +740,8 @@ class Generator:
 
     def object_sdf(self, centred_points: NDArray[np.float64], latent: torch.Tensor) -> CloudSDF:
         """The refinement's object SDF: cloud distances signed by the network (see refine)."""
-        lf = LatentField(self.net, latent, self.config.chunk_size, self.config.bf16)
+        lf = LatentField(self.net, latent, self.config.chunk_size, self.config.bf16,
+                         int8=bool(self.config.int8))
 
         def network_sdf_m(x: NDArray[np.float64]) -> NDArray[np.float32]:
             return lf.evaluate(np.asarray(x) * GF_SCALE).object_sdf / GF_SCALE

@@ -91,6 +91,22 @@ def test_fast_field_path_matches_decoder_for_hand_frame_fields() -> None:
         np.testing.assert_allclose(fast.part_logits, slow.part_logits, atol=1e-5)
 
 
+
+def _small_branch(branches: int, part_hidden: int, joints: bool, seed: int
+                  ) -> tuple[GraspingFieldVAE, torch.Tensor, torch.nn.Module, torch.Tensor,
+                             torch.Tensor]:
+    """A small untrained GF-VAE (seeded), one latent (D,), its hand branch, the latent as
+    (1, D) and 2,000 random point features for that branch."""
+    cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches,
+                                "part_hidden": part_hidden, "part_joints": joints}}
+    torch.manual_seed(seed)
+    net = GraspingFieldVAE.from_config(cfg).eval()
+    latent = net.sample_latent(net.encode_object(torch.randn(1, 64, 3)), 1, seed=0)[0]
+    branch = net.decoder.branch if branches == 1 else net.decoder.hand
+    feats = torch.randn(2000, 3 * branch.point_sets,
+                        generator=torch.Generator().manual_seed(3)) * 0.3
+    return net, latent, branch, latent.detach().reshape(1, -1), feats
+
 def test_fused_bf16_path_is_as_close_to_fp32_as_autocast() -> None:
     """The fused path (oneDNN linear + ReLU, bf16 first layer with hi/lo coordinates) stays
     as close to the fp32 evaluator as autocast does (both branch layouts; linear, MLP and
@@ -101,15 +117,8 @@ def test_fused_bf16_path_is_as_close_to_fp32_as_autocast() -> None:
         return
     for branches, part_hidden, joints in ((1, 0, False), (2, 0, False), (1, 24, False),
                                           (1, 24, True), (2, 0, True)):
-        cfg = {**SMALL, "decoder": {**SMALL["decoder"], "branches": branches,
-                                    "part_hidden": part_hidden, "part_joints": joints}}
-        torch.manual_seed(branches + part_hidden)
-        net = GraspingFieldVAE.from_config(cfg).eval()
-        latent = net.sample_latent(net.encode_object(torch.randn(1, 64, 3)), 1, seed=0)[0]
-        branch = net.decoder.branch if branches == 1 else net.decoder.hand
-        feats = torch.randn(2000, 3 * branch.point_sets,
-                            generator=torch.Generator().manual_seed(3)) * 0.3
-        z = latent.detach().reshape(1, -1)
+        _, _, branch, z, feats = _small_branch(branches, part_hidden, joints,
+                                               branches + part_hidden)
         fused = _BranchEvaluator(branch, z, bf16=True)
         auto = _BranchEvaluator(branch, z, bf16=True)
         auto.fused = False
@@ -128,6 +137,43 @@ def test_fused_bf16_path_is_as_close_to_fp32_as_autocast() -> None:
         np.testing.assert_allclose(p0, p_mod[0], atol=1e-4)
         torch.testing.assert_close(s_np, s1)  # the SDFs do not depend on the part head
         assert p_np is None or not joints
+
+
+def test_int8_evaluator_stays_close_to_fp32_and_repacks_after_training() -> None:
+    """The int8 path (hidden layers as dynamic int8 matmuls) stays within a small SDF
+    tolerance of fp32 for both branch layouts and part heads; a weight changed in place is
+    seen (the packed weights are keyed by the parameters' versions); LatentField without
+    ``int8`` is the fp32 evaluator bit for bit."""
+    from model.pipeline.field import _BranchEvaluator, int8_available
+
+    if not int8_available():  # this torch build has no int8 linear: nothing to compare
+        return
+    for branches, part_hidden, joints in ((1, 0, False), (2, 0, False), (1, 24, True)):
+        net, latent, branch, z, feats = _small_branch(branches, part_hidden, joints,
+                                                      10 + branches + part_hidden)
+        q8 = _BranchEvaluator(branch, z, bf16=False, int8=True)
+        fp32 = _BranchEvaluator(branch, z, bf16=False)
+        assert q8.int8 is not None and fp32.int8 is None
+        with torch.no_grad():
+            (s1, p1), (s0, p0) = q8(feats), fp32(feats)
+        assert not torch.equal(s1, s0)  # it did run in int8
+        assert float((s1 - s0).abs().max()) <= 2e-2 * branch.sdf_scale
+        assert float((p1.argmax(1) == p0.argmax(1)).float().mean()) >= 0.95
+        # bf16 wins over int8 (int8 is the fp32 path's option)
+        assert _BranchEvaluator(branch, z, bf16=True, int8=True).int8 is None
+        # Training changes the weights in place: the next evaluator packs them again.
+        with torch.no_grad():
+            for layer in branch.layers[1:]:
+                for param in layer.parameters():
+                    param.mul_(1.5)
+            changed = _BranchEvaluator(branch, z, bf16=False, int8=True)(feats)[0]
+            fresh = _BranchEvaluator(branch, z, bf16=False)(feats)[0]
+        assert float((changed - fresh).abs().max()) <= 2e-2 * branch.sdf_scale
+        assert float((changed - s1).abs().max()) > 10 * float((changed - fresh).abs().max())
+    pts = np.random.default_rng(0).uniform(-0.4, 0.4, (300, 3)).astype(np.float32)
+    a = LatentField(net, latent, bf16=False).evaluate(pts).hand_sdf
+    b = LatentField(net, latent, bf16=False, int8=False, fast=True).evaluate(pts).hand_sdf
+    np.testing.assert_array_equal(a, b)
 
 
 def test_hand_frame_bounds_place_the_local_hand_box() -> None:

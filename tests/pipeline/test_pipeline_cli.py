@@ -79,12 +79,21 @@ def test_eval_objects_folder_and_bench(tiny_checkpoint: Path, tmp_path: Path) ->
     report = json.loads((out / "eval.json").read_text())
     assert report["objects"] == 1 and report["table"]["GT"]["count"] == 0
     res = runner.invoke(app, ["bench", "--checkpoint", str(tiny_checkpoint), "--objects",
-                              str(folder), "--resolution", "64", "--out", str(out)])
+                              str(folder), "--resolution", "64", "--ours-resolution", "64",
+                              "--ours-resolution", "48", "--out", str(out)])
     assert res.exit_code == 0, res.output
     bench = json.loads((out / "bench.json").read_text())
     assert bench["dense_queries"] in (64**3, 2 * 64**3)
     assert bench["adaptive_queries"] < bench["dense_queries"]
     assert "speed-up" in res.output
+    # Ours meshes at the Generator's resolution, never finer than the dense grids; the
+    # dense grids are timed through the paper's forward and through our evaluator.
+    assert bench["dense_resolution"] == 64 and bench["adaptive_resolution"] == 64
+    assert [o["adaptive_resolution"] for o in bench["ours"]] == [64, 48]
+    assert [r["resolution"] for r in bench["rows"]] == [64, 48]  # one latent, both meshes
+    assert "ours at 48:" in res.output
+    assert bench["dense_evaluator_s"] > 0 and bench["speedup_same_evaluator"] > 0
+    assert bench["chamfer_cm2_max"] >= bench["chamfer_cm2_mean"] >= 0
 
 
 def test_eval_set_overrides_generator_and_refine_settings() -> None:

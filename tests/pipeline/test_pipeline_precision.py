@@ -67,6 +67,36 @@ def test_configs_default_to_detection_and_keep_the_callers_object(
     assert Generator(analytic_net, meta, config=GeneratorConfig(bf16=False)).config.bf16 is False
 
 
+def test_int8_where_bf16_is_off_on_x86_and_gf_int8_overrides(
+        monkeypatch: pytest.MonkeyPatch, analytic_net: torch.nn.Module) -> None:
+    monkeypatch.delenv("GF_INT8", raising=False)
+    monkeypatch.setattr(runtime.platform, "machine", lambda: "x86_64")
+    assert runtime.resolve_int8(None, bf16=False) is True
+    assert runtime.resolve_int8(None, bf16=True) is False  # bfloat16 is the faster path
+    assert runtime.resolve_int8(False, bf16=False) is False  # an explicit config wins
+    monkeypatch.setattr(runtime.platform, "machine", lambda: "aarch64")
+    assert runtime.resolve_int8(None, bf16=False) is False  # fbgemm's kernels are x86
+    monkeypatch.setenv("GF_INT8", "1")
+    assert runtime.resolve_int8(None, bf16=False) is True
+    monkeypatch.setenv("GF_INT8", "0")
+    assert runtime.resolve_int8(None, bf16=False) is False
+    monkeypatch.setenv("GF_INT8", "maybe")
+    with pytest.raises(ValueError, match="GF_INT8"):
+        runtime.resolve_int8(None, bf16=False)
+    # The Generator resolves it with bf16 (a copy: the caller's config keeps None); the
+    # Reconstructor's config has no int8 and stays fp32 where bfloat16 is off.
+    monkeypatch.setenv("GF_INT8", "auto")
+    monkeypatch.setattr(runtime.platform, "machine", lambda: "x86_64")
+    meta = {"config": {"data": {"object_points": 128}}}
+    for bf16, expected in (("0", True), ("1", False)):
+        monkeypatch.setenv("GF_BF16", bf16)
+        cfg = GeneratorConfig(resolution=64)
+        gen = Generator(analytic_net, meta, config=cfg)
+        assert gen.config.int8 is expected and gen.info["config"]["int8"] is expected
+        assert cfg.int8 is None
+    assert not hasattr(ReconstructorConfig(), "int8")
+
+
 def test_torch_threads_lowers_the_count_for_the_block_and_restores_it() -> None:
     from model.runtime import torch_threads
 
