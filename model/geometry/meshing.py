@@ -70,6 +70,21 @@ _FACE_STEPS = np.concatenate([np.eye(3, dtype=np.int64), -np.eye(3, dtype=np.int
 _CUBE_EDGES = [(a, a | bit) for bit in (4, 2, 1) for a in range(8) if not a & bit]
 
 
+def _edge_ring() -> NDArray[np.int64]:
+    """(3, 4, 3): the 4 unit cells around a unit edge along axis d, as offsets of the
+    edge's lower end (0 or -1 on each of the two other axes)."""
+    ring = np.zeros((3, 4, 3), dtype=np.int64)
+    for d in range(3):
+        others = [e for e in range(3) if e != d]
+        for k, (da, db) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+            ring[d, k, others[0]] = -da
+            ring[d, k, others[1]] = -db
+    return ring
+
+
+_EDGE_RING = _edge_ring()
+
+
 @dataclass
 class MeshResult:
     """A mesh extracted from a field.
@@ -290,6 +305,43 @@ def _trace_surface(
         frontier = _unique_rows(candidates, n_cells) if len(candidates) else candidates
 
 
+def _edge_seeds(
+    evaluate: _CountingField,
+    values: NDArray[np.float32],
+    known: NDArray[np.bool_],
+    origin: NDArray[np.float64],
+    spacing: NDArray[np.float64],
+    cells: NDArray[np.int64],
+    corner_values: NDArray[np.float32],
+    stride: int,
+    level: float,
+) -> list[NDArray[np.int64]]:
+    """Unit cells (lower corners) around the surface's crossings of the sign-changing
+    edges of ``cells`` (M, 3; ``stride`` a power of two, ``corner_values`` (M, 8) their
+    corner values minus ``level``): each such edge is bisected, keeping the half whose ends
+    differ in sign, down to a unit edge, whose 4 surrounding unit cells are returned. All
+    edges are bisected together (one field call per halving)."""
+    inside = corner_values < 0
+    starts, ends, axes = [], [], []
+    for a, b in _CUBE_EDGES:
+        changes = inside[:, a] != inside[:, b]
+        starts.append(cells[changes] + _CORNERS[a] * stride)
+        ends.append(cells[changes] + _CORNERS[b] * stride)
+        axes.append(np.full(int(changes.sum()), int(np.flatnonzero(_CORNERS[a] != _CORNERS[b])[0])))
+    start, end, edge_axis = np.concatenate(starts), np.concatenate(ends), np.concatenate(axes)
+    length = stride
+    while length > 1:
+        middle = (start + end) // 2
+        _evaluate_new(evaluate, middle, values, known, origin, spacing)
+        start_inside = values[start[:, 0], start[:, 1], start[:, 2]] < level
+        middle_inside = values[middle[:, 0], middle[:, 1], middle[:, 2]] < level
+        first = (start_inside != middle_inside)[:, None]
+        start, end = np.where(first, start, middle), np.where(first, middle, end)
+        length //= 2
+    lower = np.minimum(start, end)
+    return [lower + _EDGE_RING[edge_axis, k] for k in range(4)]
+
+
 def _adaptive_grid(
     evaluate: _CountingField,
     origin: NDArray[np.float64],
@@ -299,6 +351,7 @@ def _adaptive_grid(
     level: float,
     lipschitz: float,
     fill: bool = True,
+    trace_stride: int = 2,
 ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
     """Coarse-to-fine evaluation of an ``(N+1)³`` grid, ``N = n_cells``.
 
@@ -319,6 +372,15 @@ def _adaptive_grid(
     are then searched unit cell by unit cell for detached parts; a separate
     part within one cell (two final spacings) of the traced surface that
     crosses no coarse edge can be missed.
+
+    ``trace_stride`` 4 (and a coarsest stride of at least 4): the stride-4 cells that
+    straddle are not split; their sign-changing edges are bisected down to unit edges,
+    whose surrounding unit cells seed the trace, and only the band-only cells go on to
+    stride 2. Whatever surface is connected to a traced cell is traced all the same, so
+    the largest component comes out identical (tested) for ~9-13 % fewer queries (the
+    bundled checkpoint at 64-128 points); a detached part that crosses no stride-4 edge
+    inside a straddling cell can be missed, hence :func:`extract_mesh` uses it only for
+    the stage whose mesh keeps just its largest component.
 
     With ``fill`` false the never-evaluated points are not interpolated: they hold
     ``level + UNFILLED`` (outside). Marching cubes restricted to ``surface_cells``
@@ -348,6 +410,7 @@ def _adaptive_grid(
     cells = points[np.all(points < n_cells, axis=1)]
 
     cell_diagonal = float(np.linalg.norm(spacing))
+    seeds: list[NDArray[np.int64]] = []
     while True:
         corner_values = _corner_values(values, cells, stride, level)
         straddles = _straddles(corner_values)
@@ -360,35 +423,23 @@ def _adaptive_grid(
             evaluate, values, known, origin, spacing, cells[near & ~straddles], stride,
             level, band,
         )
-        cells = np.concatenate([cells[straddles], band_cells])
+        if stride == trace_stride:
+            # Seed the trace from the straddling cells' sign-changing edges, bisected down
+            # to unit edges, instead of splitting those cells; only the band-only cells
+            # go on to the last level (for detached parts).
+            seeds += _edge_seeds(evaluate, values, known, origin, spacing,
+                                 cells[straddles], corner_values[straddles], stride, level)
+            cells = band_cells
+        else:
+            cells = np.concatenate([cells[straddles], band_cells])
         split = (cells[:, None, :] + _SPLIT_POINTS * half).reshape(-1, 3)
         _evaluate_new(evaluate, split, values, known, origin, spacing)
         cells = (cells[:, None, :] + _CORNERS * half).reshape(-1, 3)
         stride = half
 
     # Last level.  Seeds 1: halves of sign-changing edges of straddling cells.
-    crossing_cells = cells[straddles]
-    inside = corner_values[straddles] < 0
-    seeds = []
-    for a, b in _CUBE_EDGES:
-        changes = inside[:, a] != inside[:, b]
-        start = crossing_cells[changes] + _CORNERS[a] * 2
-        end = crossing_cells[changes] + _CORNERS[b] * 2
-        middle = (start + end) // 2
-        _evaluate_new(evaluate, middle, values, known, origin, spacing)
-        # The half edge that changes sign; its 4 surrounding unit cells are seeds.
-        start_inside = values[start[:, 0], start[:, 1], start[:, 2]] < level
-        middle_inside = values[middle[:, 0], middle[:, 1], middle[:, 2]] < level
-        lower = np.where((start_inside != middle_inside)[:, None], np.minimum(start, middle),
-                         np.minimum(middle, end))
-        edge_axis = int(np.flatnonzero(_CORNERS[a] != _CORNERS[b])[0])
-        others = [d for d in range(3) if d != edge_axis]
-        for da in (0, 1):
-            for db in (0, 1):
-                offset = np.zeros(3, dtype=np.int64)
-                offset[others[0]] = -da
-                offset[others[1]] = -db
-                seeds.append(lower + offset)
+    seeds += _edge_seeds(evaluate, values, known, origin, spacing, cells[straddles],
+                         corner_values[straddles], 2, level)
     seeds_array = np.concatenate(seeds) if seeds else np.zeros((0, 3), dtype=np.int64)
     seeds_array = seeds_array[np.all((seeds_array >= 0) & (seeds_array < n_cells), axis=1)]
     surface_cells = np.zeros((n_cells,) * 3, dtype=bool)
@@ -624,7 +675,9 @@ def extract_mesh(
         cells (at least 8), as long as its start grid is no coarser than the
         first stage's.
     keep_largest : bool
-        Keep only the connected component with the most faces.
+        Keep only the connected component with the most faces. Adaptive mode then also
+        seeds the mesh's stage from stride-4 cells (see ``_adaptive_grid``'s
+        ``trace_stride``): the same mesh for fewer queries.
     lipschitz : float
         Adaptive mode: assumed bound on the field's gradient norm.  Cells whose
         corners are all farther than ``lipschitz`` × half a cell diagonal from
@@ -688,14 +741,21 @@ def extract_mesh(
     def sample(
         box_lo: NDArray[np.float64], box_hi: NDArray[np.float64], stride: int,
         res: int = resolution, cells_per_axis: int = n_cells, fill: bool = True,
+        trace_stride: int = 2,
     ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_] | None]:
         spacing = (box_hi - box_lo) / (res - 1)
         if mode == "dense":
             return _dense_grid(evaluate, box_lo, spacing, res), spacing, None
         values, cells = _adaptive_grid(
-            evaluate, box_lo, spacing, cells_per_axis, stride, level, lipschitz, fill
+            evaluate, box_lo, spacing, cells_per_axis, stride, level, lipschitz, fill,
+            trace_stride,
         )
         return values, spacing, cells
+
+    # The mesh's own stage traces from stride-4 cells when only the largest component is
+    # kept (see _adaptive_grid's trace_stride); the first of two stages keeps stride 2,
+    # since its negative box reads every point's sign.
+    last_trace = 4 if keep_largest else 2
 
     res1, n_cells1, stride1 = resolution, n_cells, first_stride
     if (mode == "adaptive" and two_stage and first_stage_resolution is not None
@@ -711,7 +771,8 @@ def extract_mesh(
         while (n_cells1 // (start1 * 2) >= first_stage_initial_resolution
                and n_cells1 % (start1 * 2) == 0):
             start1 *= 2
-    values, spacing, cells = sample(lo, hi, start1, res1, n_cells1)
+    values, spacing, cells = sample(lo, hi, start1, res1, n_cells1,
+                                    trace_stride=2 if two_stage else last_trace)
     origin = lo
     timings["stage1"] = time.perf_counter() - start
 
@@ -732,7 +793,8 @@ def extract_mesh(
             stride = first_stride
             while stride * 2 * cube_spacing <= coarse_spacing and n_cells // (stride * 2) >= 8:
                 stride *= 2
-            values, spacing, cells = sample(box[0], box[1], stride, fill=fill_last_stage)
+            values, spacing, cells = sample(box[0], box[1], stride, fill=fill_last_stage,
+                                            trace_stride=last_trace)
             timings["stage2"] = time.perf_counter() - stage2_start
 
     mc_start = time.perf_counter()

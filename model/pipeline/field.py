@@ -444,7 +444,8 @@ class LatentField:
         int8 matmuls (:func:`_int8_weights`; fp32 where :func:`int8_available` says this
         torch cannot). On a 2-core AVX2 CPU without native bfloat16 ~1.3x fp32's queries
         per second; hand SDF within ~2e-3 GF units (0.6 mm) of fp32 (docs/PIPELINE.md,
-        "int8 decoder").
+        "int8 decoder"). Each layer quantises its input by the whole chunk's range, so a
+        point's value depends slightly on the points decoded with it.
     """
 
     def __init__(self, net: torch.nn.Module, latent: torch.Tensor,

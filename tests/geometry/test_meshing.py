@@ -202,6 +202,38 @@ def test_unfilled_last_stage_gives_the_very_same_mesh(shape):
     assert filled.num_queries == unfilled.num_queries
 
 
+def hand_and_blob(points):
+    """The hand and a detached 2 cm blob beside it (not the largest component)."""
+    return np.minimum(hand(points), np.linalg.norm(points - [0.35, -0.3, 0.1], axis=1) - 0.02)
+
+
+@pytest.mark.parametrize("shape", [torus, finger, hand, hand_and_blob],
+                         ids=lambda f: f.__name__)
+@pytest.mark.parametrize("resolution", [128, 96, 64])
+def test_trace_from_stride_four_keeps_the_largest_component_exactly(
+        shape, resolution, monkeypatch: pytest.MonkeyPatch):
+    """With ``keep_largest`` the mesh's stage seeds its trace from the bisected edges of
+    stride-4 cells instead of splitting them to stride 2: the same vertices and faces as
+    the stride-2 trace, for fewer queries."""
+    from model.geometry import meshing
+
+    kwargs = dict(resolution=resolution, first_stage_resolution=64,
+                  first_stage_initial_resolution=16)
+    four = extract_mesh(shape, **kwargs)
+    original = meshing._adaptive_grid
+
+    def stride_two(*args, **kw):  # the same call with trace_stride=2
+        kw.pop("trace_stride", None)
+        return original(*args[:8], **kw, trace_stride=2)
+
+    monkeypatch.setattr(meshing, "_adaptive_grid", stride_two)
+    two = extract_mesh(shape, **kwargs)
+    assert len(two.faces) > 500
+    np.testing.assert_array_equal(four.vertices, two.vertices)
+    np.testing.assert_array_equal(four.faces, two.faces)
+    assert four.num_queries < two.num_queries, (four.num_queries, two.num_queries)
+
+
 def test_sorted_unique_matches_numpy():
     from model.geometry.meshing import _sorted_unique
 
