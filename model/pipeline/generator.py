@@ -146,9 +146,10 @@ class GeneratorConfig:
         ``LatentField``); None (the default): where bfloat16 is off on an x86 CPU
         (:func:`model.runtime.resolve_int8`, ``GF_INT8`` overrides). Session 30, 2-core AVX2
         EPYC: decode + mesh 0.50 -> 0.43 s, one grasp paired -0.06 to -0.10 s; Table 1 (200
-        test grasps, paired against fp32) GF simulation 1.98 -> 1.83 cm (-0.16 +- 0.12),
-        GF + refinement 1.96 -> 1.77, hold test 1.33 -> 1.44 (+0.11 +- 0.08), all within
-        noise; refined depth 0.34 -> 0.36 cm (docs/PIPELINE.md, "int8 decoder")
+        test grasps, with the stride-4 trace, paired against session 29's fp32) GF
+        simulation 1.98 -> 1.92 cm (-0.06 +- 0.13), GF + refinement 1.96 -> 1.93, hold test
+        1.33 -> 1.36 (+0.03 +- 0.08), volume and depth within noise (docs/PIPELINE.md,
+        "int8 decoder")
     chunk_size : points per decoder call
     lipschitz : assumed gradient bound of the hand SDF for adaptive meshing; 0.25 gave
         the very mesh of 1.0 (same vertices, same Chamfer to the dense mesh) on six test
