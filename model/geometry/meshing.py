@@ -437,7 +437,8 @@ def _adaptive_grid(
         cells = (cells[:, None, :] + _CORNERS * half).reshape(-1, 3)
         stride = half
 
-    # Last level.  Seeds 1: halves of sign-changing edges of straddling cells.
+    # Last level.  Seeds 1: the bisected sign-changing edges of straddling cells (with the
+    # stride-4 ones gathered above when trace_stride is 4).
     seeds += _edge_seeds(evaluate, values, known, origin, spacing, cells[straddles],
                          corner_values[straddles], 2, level)
     seeds_array = np.concatenate(seeds) if seeds else np.zeros((0, 3), dtype=np.int64)

@@ -175,16 +175,13 @@ class _BranchEvaluator:
         # Both fp32 matmuls of the point features (first layer and skip layer) in one.
         xyz = feats @ self.both_xyz if self.skip > 0 else feats @ self.first_xyz
         x = torch.relu_(xyz[:, :width] + self.first_const)
-        if self.int8 is not None:
-            return self._int8_rest(x, xyz, points, want_joint_parts)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             for i in range(1, len(self.weights)):
-                w, b = self.weights[i]
                 if i == self.skip:
-                    pre = torch.nn.functional.linear(x, self.skip_hidden)
+                    pre = self._hidden(i, x)
                     x = torch.relu_(pre.float() + xyz[:, width:] + self.skip_const)
                 else:
-                    x = torch.nn.functional.linear(x, w, b).relu_()
+                    x = self._hidden(i, x)
             sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x).float())
             if self.joints is not None:
                 logits = self._joint_parts(x, points) if want_joint_parts else None
@@ -193,27 +190,20 @@ class _BranchEvaluator:
                           else self.branch.part_head(x).float())
         return sdf, logits
 
-    def _int8_rest(self, x: torch.Tensor, xyz: torch.Tensor, points: torch.Tensor,
-                   want_joint_parts: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """The hidden layers after the first as int8 matmuls (:func:`_int8_weights`), from
-        the first layer's fp32 output ``x`` (Q, width) and the point features' fp32 share
-        of the first and skip layers ``xyz``; the heads stay fp32."""
-        assert self.int8 is not None
-        width = self.first_xyz.shape[1]
-        q = torch.ops.quantized
-        for i in range(1, len(self.weights)):
-            packed = self.int8[i]
+    def _hidden(self, i: int, x: torch.Tensor) -> torch.Tensor:
+        """Hidden layer ``i`` (>= 1) of the fp32 / autocast path on ``x`` (Q, in): the skip
+        layer's hidden-feature share alone (no bias, no ReLU; its latent and point shares
+        are added by the caller), any other layer with its bias and ReLU. As int8 matmuls
+        where the layers are packed (:func:`_int8_weights`)."""
+        if self.int8 is not None:
+            q = torch.ops.quantized
             if i == self.skip:
-                pre = q.linear_dynamic(x, packed, True)
-                x = torch.relu_(pre + xyz[:, width:] + self.skip_const)
-            else:
-                x = q.linear_relu_dynamic(x, packed, True)
-        sdf = self.branch.sdf_scale * torch.tanh(self.branch.sdf_head(x))
-        if self.joints is not None:
-            logits = self._joint_parts(x, points) if want_joint_parts else None
-        else:
-            logits = None if self.branch.part_head is None else self.branch.part_head(x)
-        return sdf, logits
+                return q.linear_dynamic(x, self.int8[i], True)
+            return q.linear_relu_dynamic(x, self.int8[i], True)
+        if i == self.skip:
+            return torch.nn.functional.linear(x, self.skip_hidden)
+        w, b = self.weights[i]
+        return torch.nn.functional.linear(x, w, b).relu_()
 
     def _joint_parts(self, hidden: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """Skeleton-aware part logits (Q, 6) from the last hidden features (Q, width) and
@@ -247,8 +237,9 @@ class _BranchEvaluator:
         return sdf, parts, x
 
 
-_INT8_CACHE: weakref.WeakKeyDictionary[torch.nn.Module, tuple[tuple[int, ...], dict[int, Any]]]
-_INT8_CACHE = weakref.WeakKeyDictionary()
+_INT8_CACHE: weakref.WeakKeyDictionary[torch.nn.Module, tuple[tuple[int, ...], dict[int, Any]]] = (
+    weakref.WeakKeyDictionary())
+"""Packed int8 hidden layers per decoder branch: (its parameters' versions, packed)."""
 
 
 def _int8_weights(branch: torch.nn.Module, skip: int) -> dict[int, Any]:
